@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 # Debian packages the tests need (Blender, Xvfb, Tk, the GIMP chroot's tools).
+# One package per line in scripts/debian-packages.txt; extra setup scripts in scripts/setup-*.sh.
 system-deps:
-	bash scripts/system-deps.sh
+	bash scripts/system-deps.sh $$(grep -v '^#' scripts/debian-packages.txt)
+	@for s in scripts/setup-*.sh; do [ -e "$$s" ] && bash "$$s" || true; done
 
 demo: $(STAMP)
 	$(BIN)/python -m daemon.demo --out out
