@@ -20,7 +20,7 @@ venv: $(STAMP)
 # One package per line in scripts/debian-packages.txt; extra setup scripts in scripts/setup-*.sh.
 system-deps:
 	bash scripts/system-deps.sh $$(grep -v '^#' scripts/debian-packages.txt)
-	@for s in scripts/setup-*.sh; do [ -e "$$s" ] && bash "$$s" || true; done
+	@for s in scripts/setup-*.sh; do [ -e "$$s" ] || continue; bash "$$s" || exit 1; done
 
 demo: $(STAMP)
 	$(BIN)/python -m daemon.demo --out out

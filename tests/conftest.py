@@ -48,7 +48,7 @@ def start_daemon(
     proc = subprocess.Popen(
         [sys.executable, "-m", "daemon.cli", "serve", "--bind", endpoint, *extra],
         stdout=subprocess.PIPE,
-        stderr=open(log_path, "w"),
+        stderr=open(log_path, "w"),  # noqa: SIM115 - the child owns it
         text=True,
         env=full_env,
         cwd=ROOT,
