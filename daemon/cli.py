@@ -15,7 +15,9 @@ from daemon import __version__
 from daemon.protocol import Limits
 
 # Modules that add subcommands. Each feature adds its own line.
-COMMAND_MODULES: list[str] = []
+COMMAND_MODULES: list[str] = [
+    "daemon.applet_cli",
+]
 
 
 def _client(args: argparse.Namespace):

@@ -151,7 +151,7 @@ class Client:
                 if time.monotonic() >= deadline:
                     return None
                 continue
-            frames = sock.recv_multipart()
+            frames = [f.buffer for f in sock.recv_multipart(copy=False)]
             header, _ = parse_reply(frames[:1])
             got = header.get("id")
             if got == rid:

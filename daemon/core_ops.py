@@ -39,3 +39,8 @@ def sleep(job: Job) -> Result:
             job.check_cancelled()
     job.progress(1.0, "done")
     return Result({"slept": seconds})
+
+
+@register("echo", "return the request's buffers and args unchanged; for measuring transport")
+def echo(job: Job) -> Result:
+    return Result({"args": job.args}, list(job.buffers.items()))

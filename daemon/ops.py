@@ -28,6 +28,7 @@ log = logging.getLogger("dhi.ops")
 # Modules whose import registers operations. Each feature adds its own line.
 OP_MODULES: list[str] = [
     "daemon.core_ops",
+    "daemon.settings_ops",
 ]
 
 

@@ -156,11 +156,13 @@ def _parse_buffer_spec(i: int, spec: Any, limits: Limits, rid: str) -> BufferSpe
     return BufferSpec(name, dtype, (h, w, c))
 
 
-def parse_request(frames: list[bytes], limits: Limits) -> Request:
-    """Validate a request's frames and return it, or raise a ProtocolError."""
+def parse_request(frames: list[Any], limits: Limits) -> Request:
+    """Validate a request's frames (bytes or memoryviews) and return it, or raise ProtocolError.
+
+    Buffers are zero-copy, read-only views of the received frames."""
     if not frames:
         raise BadRequest("empty message: frame 0 must be a JSON header")
-    frame0 = frames[0]
+    frame0 = bytes(frames[0])
     if len(frame0) > limits.max_header_bytes:
         raise TooLarge(f"frame 0 is {len(frame0)} bytes; the limit is {limits.max_header_bytes}")
     try:
@@ -213,10 +215,10 @@ def parse_request(frames: list[bytes], limits: Limits) -> Request:
         )
     buffers: dict[str, np.ndarray] = {}
     for i, (spec, raw) in enumerate(zip(specs, data, strict=True)):
-        if len(raw) != spec.nbytes:
+        if memoryview(raw).nbytes != spec.nbytes:
             raise BadRequest(
                 f"buffers[{i}] ({spec.name!r}) declares shape {list(spec.shape)} {spec.dtype} "
-                f"= {spec.nbytes} bytes, but its frame holds {len(raw)} bytes",
+                f"= {spec.nbytes} bytes, but its frame holds {memoryview(raw).nbytes} bytes",
                 rid,
             )
         arr = np.frombuffer(raw, dtype=DTYPES[spec.dtype]).reshape(spec.shape)
@@ -226,9 +228,10 @@ def parse_request(frames: list[bytes], limits: Limits) -> Request:
     return Request(id=rid, op=op, args=args, buffers=buffers)
 
 
-def encode_buffers(buffers: list[tuple[str, np.ndarray]]) -> tuple[list[dict], list[bytes]]:
+def encode_buffers(buffers: list[tuple[str, np.ndarray]]) -> tuple[list[dict], list[Any]]:
+    """Buffer declarations and zero-copy frames (memoryviews of contiguous arrays)."""
     specs: list[dict] = []
-    frames: list[bytes] = []
+    frames: list[Any] = []
     for name, arr in buffers:
         arr = np.asarray(arr)
         if arr.ndim == 2:
@@ -238,13 +241,13 @@ def encode_buffers(buffers: list[tuple[str, np.ndarray]]) -> tuple[list[dict], l
         if arr.ndim != 3:
             raise TypeError(f"buffer {name!r} must be H x W x C, got shape {arr.shape}")
         specs.append(BufferSpec(name, str(arr.dtype), tuple(arr.shape)).as_json())
-        frames.append(np.ascontiguousarray(arr).tobytes())
+        frames.append(memoryview(np.ascontiguousarray(arr)).cast("B"))
     return specs, frames
 
 
 def build_request(
     rid: str, op: str, args: dict | None = None, buffers: list[tuple[str, np.ndarray]] = ()
-) -> list[bytes]:
+) -> list[Any]:
     specs, frames = encode_buffers(list(buffers))
     header = {"dhi": PROTOCOL, "id": rid, "op": op, "args": args or {}, "buffers": specs}
     return [dumps(header), *frames]
@@ -278,9 +281,9 @@ def build_error(rid: str | None, code: str, message: str) -> list[bytes]:
     ]
 
 
-def parse_reply(frames: list[bytes]) -> tuple[dict, dict[str, np.ndarray]]:
-    """Client side: the header of a reply and its decoded buffers."""
-    header = _loads(frames[0])
+def parse_reply(frames: list[Any]) -> tuple[dict, dict[str, np.ndarray]]:
+    """Client side: the header of a reply and its decoded (zero-copy) buffers."""
+    header = _loads(bytes(frames[0]))
     buffers: dict[str, np.ndarray] = {}
     for spec, raw in zip(header.get("buffers", []), frames[1:], strict=False):
         arr = np.frombuffer(raw, dtype=DTYPES[spec["dtype"]]).reshape(spec["shape"])

@@ -2,14 +2,17 @@
 
 The socket loop only parses, routes and forwards; every operation that is not
 marked `inline` runs on the worker pool, so a long job never blocks the loop.
-Workers hand their replies back through an inproc PUSH/PULL pair, because a
-ZeroMQ socket must only be used from the thread that owns it.
+Workers hand their replies back through a queue and wake the loop with an empty
+message on an inproc PUSH/PULL pair, because a ZeroMQ socket must only be used from
+the thread that owns it. Image data is never copied on the way: requests are parsed
+from zero-copy frames, and results are sent from the arrays' own memory.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import queue
 import signal
 import threading
 import time
@@ -66,6 +69,7 @@ class Server:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._local = threading.local()
+        self._outbox: queue.SimpleQueue[list[Any]] = queue.SimpleQueue()
         self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="dhi-worker")
         self.router: zmq.Socket | None = None
         self.bound_endpoint: str | None = None
@@ -137,10 +141,15 @@ class Server:
 
     def _drain_replies(self) -> None:
         assert self.router is not None
+        while True:  # empty the wake-up messages, then the outbox
+            try:
+                self.replies.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
         while True:
             try:
-                frames = self.replies.recv_multipart(zmq.NOBLOCK, copy=True)
-            except zmq.Again:
+                frames = self._outbox.get_nowait()
+            except queue.Empty:
                 return
             try:
                 self.router.send_multipart(frames, copy=False)
@@ -154,7 +163,7 @@ class Server:
                 raw = self.router.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return
-            identity, body = raw[0].bytes, [f.bytes for f in raw[1:]]
+            identity, body = raw[0].bytes, [f.buffer for f in raw[1:]]
             if len(raw) > 1:
                 self._track_peer(identity, raw[1])
             try:
@@ -164,7 +173,7 @@ class Server:
                 self._send(
                     identity,
                     build_error(
-                        peek_id(body[0]) if body else None,
+                        peek_id(bytes(body[0])) if body else None,
                         "internal",
                         "unexpected server error; see the daemon log",
                     ),
@@ -192,19 +201,17 @@ class Server:
     def _send(self, identity: bytes, frames: list[bytes]) -> None:
         assert self.router is not None
         try:
-            self.router.send_multipart([identity, *frames])
+            self.router.send_multipart([identity, *frames], copy=False)
         except zmq.ZMQError as exc:
             log.debug("reply dropped: %s", exc)
 
-    def _handle(self, identity: bytes, body: list[bytes]) -> None:
+    def _handle(self, identity: bytes, body: list[Any]) -> None:
         try:
             req = parse_request(body, self.limits)
         except ProtocolError as err:
-            rid = (
-                err.request_id
-                if err.request_id is not None
-                else (peek_id(body[0]) if body else None)
-            )
+            rid = err.request_id
+            if rid is None and body:
+                rid = peek_id(bytes(body[0]))
             log.info("rejected", extra={"id": rid, "code": err.code, "why": err.message})
             self._send(identity, build_error(rid, err.code, err.message))
             return
@@ -258,14 +265,15 @@ class Server:
 
     # ---- workers ------------------------------------------------------------------------
 
-    def _push(self, identity: bytes, frames: list[bytes]) -> None:
+    def _push(self, identity: bytes, frames: list[Any]) -> None:
+        self._outbox.put([identity, *frames])
         sock = getattr(self._local, "push", None)
         if sock is None:
             sock = self.ctx.socket(zmq.PUSH)
             sock.setsockopt(zmq.LINGER, 1000)
             sock.connect(REPLY_ENDPOINT + f"-{id(self)}")
             self._local.push = sock
-        sock.send_multipart([identity, *frames])
+        sock.send(b"")
 
     def _run(self, operation: ops.Operation, job: ops.Job) -> list[bytes]:
         try:

@@ -1,0 +1,347 @@
+"""SHAD3S hatching networks (thesis §4.5-4.6), shared by training and the daemon.
+
+Small named blocks, assembled three ways:
+
+- **DM, the direct model** (Eq. 4.3-4.4): one U-Net maps contour + illumination hint +
+  four tone textures (6 channels) to the completed sketch; one PatchGAN judges
+  (inputs, sketch) pairs.
+- **SP, the split model** (Eq. 4.5-4.6): G1 maps contour + hint (2 channels) to four
+  illumination masks (highlight, midtone, shade, shadow); G2 maps the masks + the four
+  textures (8 channels) to the sketch. Two PatchGANs.
+- **SE**: the split model with squeeze-and-excitation gates on the decoder (as the
+  seed code's `UnetGeneratorSE`: GAP -> Linear(C, C/4) -> ReLU -> Linear -> sigmoid on
+  every decoder output but the innermost and outermost).
+
+The U-Net follows pix2pix (4x4 stride-2 convolutions, BatchNorm, LeakyReLU 0.2 down,
+ReLU up, tanh out) with a configurable width (`ngf`) and depth (number of
+downsamplings). Dropout is the generator's only noise source (§4.5); `NoiseDropout`
+keeps it reproducible at inference with a seed. Everything works on [-1, 1] tensors,
+white paper = +1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+VARIANTS = ("dm", "sp", "se")
+TONES = ("high", "mid", "shade", "shadow")  # the four textured tones of the six-tone scheme
+MASKS = ("hi", "mid", "sha", "shw")  # SP's intermediate illumination masks, same order
+
+
+@dataclass
+class HatchNetConfig:
+    """Everything needed to rebuild a generator from its weights (stored in the model card)."""
+
+    variant: str = "dm"
+    ngf: int = 32  # width of the first U-Net level
+    depth: int = 7  # number of 2x downsamplings; inputs are padded to a multiple of 2**depth
+    max_mult: int = 8  # channel cap: ngf * max_mult
+    dropout: float = 0.2  # the seed code's p (pix2pix used 0.5)
+    n_dropout: int = 3  # innermost decoder levels that carry dropout noise
+    ndf: int = 32  # PatchGAN width
+    d_layers: int = 3  # 3 strided layers = the 70x70 PatchGAN
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> HatchNetConfig:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        cfg = cls(**known)
+        if cfg.variant not in VARIANTS:
+            raise ValueError(
+                f"unknown hatching variant {cfg.variant!r}; expected one of {VARIANTS}"
+            )
+        if not 2 <= cfg.depth <= 9:
+            raise ValueError(f"U-Net depth must be in [2, 9], got {cfg.depth}")
+        if cfg.ngf < 4:
+            raise ValueError(f"U-Net width ngf must be >= 4, got {cfg.ngf}")
+        return cfg
+
+    @property
+    def multiple(self) -> int:
+        return 2**self.depth
+
+
+# ---- noise --------------------------------------------------------------------------------
+
+
+class NoiseDropout(nn.Module):
+    """Dropout as the generator's noise (§4.5).
+
+    Training: ordinary dropout. Inference: off by default (deterministic, tile-consistent);
+    inside `dropout_noise(model, seed)` it draws masks from a seeded generator, so the
+    same seed gives the same variation.
+    """
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = p
+        self.generator: torch.Generator | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.p <= 0:
+            return x
+        if self.training:
+            return F.dropout(x, self.p, training=True)
+        if self.generator is None:
+            return x
+        keep = torch.rand(x.shape, generator=self.generator, dtype=torch.float32) >= self.p
+        return x * keep.to(x.dtype) / (1.0 - self.p)
+
+
+@contextmanager
+def dropout_noise(model: nn.Module, seed: int | None) -> Iterator[None]:
+    """Turn on seeded dropout noise in every NoiseDropout of `model` (eval mode only)."""
+    layers = [m for m in model.modules() if isinstance(m, NoiseDropout)]
+    if seed is not None:
+        gen = torch.Generator().manual_seed(int(seed))
+        for m in layers:
+            m.generator = gen
+    try:
+        yield
+    finally:
+        for m in layers:
+            m.generator = None
+
+
+# ---- U-Net blocks -------------------------------------------------------------------------
+
+
+class SqueezeExcite(nn.Module):
+    """Channel gate: global average pool -> bottleneck MLP -> sigmoid scale (Hu et al.)."""
+
+    def __init__(self, channels: int, reduction: int = 4) -> None:
+        super().__init__()
+        hidden = max(1, channels // reduction)
+        self.fc1 = nn.Linear(channels, hidden)
+        self.fc2 = nn.Linear(hidden, channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        w = x.mean(dim=(2, 3))
+        w = torch.sigmoid(self.fc2(F.relu(self.fc1(w))))
+        return x * w[:, :, None, None]
+
+
+class DownBlock(nn.Module):
+    """Encoder level: [LeakyReLU] -> 4x4 conv stride 2 -> [BatchNorm]."""
+
+    def __init__(self, cin: int, cout: int, outermost: bool = False, innermost: bool = False):
+        super().__init__()
+        self.act = nn.Identity() if outermost else nn.LeakyReLU(0.2, inplace=False)
+        use_norm = not (outermost or innermost)
+        self.conv = nn.Conv2d(cin, cout, 4, 2, 1, bias=not use_norm)
+        self.norm = nn.BatchNorm2d(cout) if use_norm else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.norm(self.conv(self.act(x)))
+
+
+class UpBlock(nn.Module):
+    """Decoder level: ReLU -> 4x4 transposed conv stride 2 -> BatchNorm -> [SE] -> [dropout].
+
+    The outermost level ends in tanh instead of BatchNorm.
+    """
+
+    def __init__(
+        self, cin: int, cout: int, outermost: bool = False, dropout: float = 0.0, se: bool = False
+    ) -> None:
+        super().__init__()
+        self.act = nn.ReLU(inplace=False)
+        self.conv = nn.ConvTranspose2d(cin, cout, 4, 2, 1, bias=outermost)
+        self.norm: nn.Module = nn.Identity() if outermost else nn.BatchNorm2d(cout)
+        self.se: nn.Module = SqueezeExcite(cout) if se else nn.Identity()
+        self.noise: nn.Module = NoiseDropout(dropout) if dropout > 0 else nn.Identity()
+        self.out: nn.Module = nn.Tanh() if outermost else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.noise(self.se(self.norm(self.conv(self.act(x))))))
+
+
+class UNetGenerator(nn.Module):
+    """pix2pix U-Net with `depth` levels; skip connections concatenate encoder features.
+
+    Fully convolutional: any H, W that are multiples of 2**depth (`pad_to_multiple`).
+    """
+
+    def __init__(
+        self,
+        in_ch: int,
+        out_ch: int,
+        ngf: int = 32,
+        depth: int = 7,
+        max_mult: int = 8,
+        dropout: float = 0.2,
+        n_dropout: int = 3,
+        se: bool = False,
+    ) -> None:
+        super().__init__()
+        widths = [ngf * min(2**i, max_mult) for i in range(depth)]  # encoder output widths
+        self.depth = depth
+        self.down = nn.ModuleList()
+        cin = in_ch
+        for i, w in enumerate(widths):
+            self.down.append(DownBlock(cin, w, outermost=i == 0, innermost=i == depth - 1))
+            cin = w
+        self.up = nn.ModuleList()
+        # up[j] undoes down[depth-1-j]; its input is the previous decoder output + the skip.
+        for j in range(depth):
+            level = depth - 1 - j
+            innermost, outermost = j == 0, level == 0
+            cin = widths[level] if innermost else widths[level] * 2
+            cout = out_ch if outermost else widths[level - 1]
+            self.up.append(
+                UpBlock(
+                    cin,
+                    cout,
+                    outermost=outermost,
+                    dropout=dropout if 0 < j <= n_dropout and not outermost else 0.0,
+                    se=se and not (innermost or outermost),
+                )
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = []
+        for block in self.down:
+            x = block(x)
+            skips.append(x)
+        x = skips.pop()
+        for j, block in enumerate(self.up):
+            if j > 0:
+                x = torch.cat([x, skips.pop()], dim=1)
+            x = block(x)
+        return x
+
+
+class PatchDiscriminator(nn.Module):
+    """The 70x70 PatchGAN (pix2pix `basic`, n_layers=3): one logit per overlapping patch."""
+
+    def __init__(self, in_ch: int, ndf: int = 32, n_layers: int = 3) -> None:
+        super().__init__()
+        layers: list[nn.Module] = [nn.Conv2d(in_ch, ndf, 4, 2, 1), nn.LeakyReLU(0.2)]
+        mult = 1
+        for n in range(1, n_layers + 1):
+            prev, mult = mult, min(2**n, 8)
+            stride = 2 if n < n_layers else 1
+            layers += [
+                nn.Conv2d(ndf * prev, ndf * mult, 4, stride, 1, bias=False),
+                nn.BatchNorm2d(ndf * mult),
+                nn.LeakyReLU(0.2),
+            ]
+        layers.append(nn.Conv2d(ndf * mult, 1, 4, 1, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def init_weights(module: nn.Module, gain: float = 0.02) -> None:
+    """pix2pix initialisation: conv weights N(0, 0.02), BatchNorm N(1, 0.02)."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d | nn.ConvTranspose2d | nn.Linear):
+            nn.init.normal_(m.weight, 0.0, gain)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.normal_(m.weight, 1.0, gain)
+            nn.init.zeros_(m.bias)
+
+
+# ---- assemblies ---------------------------------------------------------------------------
+
+
+def _unet(cfg: HatchNetConfig, cin: int, cout: int, se: bool) -> UNetGenerator:
+    return UNetGenerator(
+        cin, cout, cfg.ngf, cfg.depth, cfg.max_mult, cfg.dropout, cfg.n_dropout, se=se
+    )
+
+
+class DirectGenerator(nn.Module):
+    """DM: (contour, hint, 4 textures) -> sketch (Eq. 4.3)."""
+
+    in_channels = 6
+
+    def __init__(self, cfg: HatchNetConfig) -> None:
+        super().__init__()
+        self.g = _unet(cfg, 6, 1, se=False)
+
+    def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
+        return {"sketch": self.g(torch.cat([cnt, ill, tex], dim=1))}
+
+
+class SplitGenerator(nn.Module):
+    """SP / SE: (contour, hint) -> 4 masks; (masks, 4 textures) -> sketch (Eq. 4.5)."""
+
+    in_channels = 6
+
+    def __init__(self, cfg: HatchNetConfig) -> None:
+        super().__init__()
+        se = cfg.variant == "se"
+        self.g1 = _unet(cfg, 2, len(MASKS), se=se)
+        self.g2 = _unet(cfg, len(MASKS) + len(TONES), 1, se=se)
+
+    def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
+        masks = self.g1(torch.cat([cnt, ill], dim=1))
+        sketch = self.g2(torch.cat([masks, tex], dim=1))
+        return {"masks": masks, "sketch": sketch}
+
+
+def build_generator(cfg: HatchNetConfig) -> DirectGenerator | SplitGenerator:
+    gen = DirectGenerator(cfg) if cfg.variant == "dm" else SplitGenerator(cfg)
+    init_weights(gen)
+    return gen
+
+
+class Discriminators(nn.Module):
+    """The conditional PatchGANs: DM judges (inputs ‖ sketch); SP/SE add (cnt, hint ‖ masks)."""
+
+    def __init__(self, cfg: HatchNetConfig) -> None:
+        super().__init__()
+        if cfg.variant == "dm":
+            self.d = nn.ModuleDict({"sketch": PatchDiscriminator(7, cfg.ndf, cfg.d_layers)})
+        else:
+            self.d = nn.ModuleDict(
+                {
+                    "masks": PatchDiscriminator(2 + len(MASKS), cfg.ndf, cfg.d_layers),
+                    "sketch": PatchDiscriminator(
+                        len(MASKS) + len(TONES) + 1, cfg.ndf, cfg.d_layers
+                    ),
+                }
+            )
+        init_weights(self)
+
+    def conditions(self, key: str, batch: dict[str, torch.Tensor], out: dict) -> torch.Tensor:
+        """The condition a discriminator sees beside its image (what its generator saw)."""
+        if key == "masks":
+            return torch.cat([batch["cnt"], batch["ill"]], dim=1)
+        if "masks" in out:  # SP/SE: G2's input is the predicted masks + textures
+            return torch.cat([out["masks"].detach(), batch["tex"]], dim=1)
+        return torch.cat([batch["cnt"], batch["ill"], batch["tex"]], dim=1)
+
+    def forward(self, key: str, cond: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+        return self.d[key](torch.cat([cond, image], dim=1))
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def pad_to_multiple(
+    x: torch.Tensor, multiple: int, value: float = 1.0
+) -> tuple[torch.Tensor, tuple]:
+    """Pad H, W up to a multiple with `value` (white paper); return the crop to undo it."""
+    h, w = x.shape[-2:]
+    ph, pw = (-h) % multiple, (-w) % multiple
+    if ph == 0 and pw == 0:
+        return x, (0, h, 0, w)
+    top, left = ph // 2, pw // 2
+    x = F.pad(x, (left, pw - left, top, ph - top), value=value)
+    return x, (top, top + h, left, left + w)
