@@ -41,6 +41,9 @@ def sleep(job: Job) -> Result:
     return Result({"slept": seconds})
 
 
-@register("echo", "return the request's buffers and args unchanged; for measuring transport")
+# Inline, so that it measures the transport alone; `sleep 0` measures the worker-pool hop.
+@register(
+    "echo", "return the request's buffers and args unchanged; for measuring transport", inline=True
+)
 def echo(job: Job) -> Result:
     return Result({"args": job.args}, list(job.buffers.items()))
