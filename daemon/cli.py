@@ -17,26 +17,40 @@ from daemon.protocol import Limits
 # Modules that add subcommands. Each feature adds its own line.
 COMMAND_MODULES: list[str] = [
     "daemon.applet_cli",
+    "daemon.gimp_install",
+    "daemon.hatch.cli",
+    "training.hatch.cli",
+    "daemon.studio_cli",
+    "training.hatch_data.cli",
+    "training.cli_seg",
+    "daemon.plot.cli",
 ]
 
 
 def _client(args: argparse.Namespace):
     from daemon.client import Client
 
-    return Client(args.endpoint, timeout=args.timeout)
+    return Client(
+        args.endpoint,
+        timeout=args.timeout,
+        server_key=getattr(args, "server_key", None),
+        client_key=getattr(args, "client_key", None),
+    )
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from daemon import logs
     from daemon.server import run_server
+    from daemon.studio_cli import serve_options
 
     logs.setup(args.log_level)
     limits = Limits(
         max_pixels=args.max_pixels,
         max_message_bytes=args.max_message_mb * 1024 * 1024,
         max_jobs_per_client=args.max_jobs_per_client,
+        max_jobs_total=args.max_jobs_total or Limits().max_jobs_total,
     )
-    return run_server(args.bind, args.workers, limits)
+    return run_server(args.bind, args.workers, limits, serve_options(args))
 
 
 def cmd_ping(args: argparse.Namespace) -> int:
@@ -105,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--max-jobs-per-client", type=int, default=defaults.max_jobs_per_client)
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    importlib.import_module("daemon.studio_cli").add_serve_args(p)
     p.set_defaults(func=cmd_serve)
 
     for name, func, helptext in (
@@ -126,6 +141,8 @@ def add_client_args(p: argparse.ArgumentParser) -> None:
     """The options every command that talks to the daemon shares."""
     p.add_argument("--endpoint", default=None, help="daemon endpoint (default $DHI_ENDPOINT)")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a reply")
+    p.add_argument("--server-key", default=None, help="the daemon's server.key (CURVE, remote)")
+    p.add_argument("--client-key", default=None, help="your NAME.key_secret (CURVE, remote)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,6 +16,7 @@ SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 # Modules with a `demo(out)` step, run in this order. Each feature adds its own line.
 STEPS: list[str] = [
     "daemon.demo_daemon",
+    "daemon.plot.demo",
 ]
 
 

@@ -29,6 +29,10 @@ log = logging.getLogger("dhi.ops")
 OP_MODULES: list[str] = [
     "daemon.core_ops",
     "daemon.settings_ops",
+    "daemon.hatch.ops",
+    "daemon.studio_ops",
+    "daemon.hatch.gnomon_ops",
+    "daemon.plot.ops",
 ]
 
 
@@ -93,16 +97,32 @@ class Operation:
     # Quick operations run on the socket loop's thread (ping, info, cancel);
     # everything else goes to the worker pool.
     inline: bool = False
+    # Studio mode (daemon/workers.py): model-inference ops run in supervised worker processes,
+    # where job.context is a WorkerContext (its own `state`, `device`), not the Server.
+    isolate: bool = False
+    # Optional batching hook (daemon/scheduler.py): `batch(jobs) -> [Result | ProtocolError]`
+    # runs compatible jobs in one forward pass; `batch_key(job)` says which jobs are compatible
+    # (default: the same buffer names, dtypes and shapes) and may raise BadInput.
+    batch: Callable[[list[Job]], list[Any]] | None = None
+    batch_key: Callable[[Job], Any] | None = None
 
 
 REGISTRY: dict[str, Operation] = {}
 
 
-def register(name: str, summary: str, inline: bool = False) -> Callable[[Handler], Handler]:
+def register(
+    name: str,
+    summary: str,
+    inline: bool = False,
+    *,
+    isolate: bool = False,
+    batch: Callable[[list[Job]], list[Any]] | None = None,
+    batch_key: Callable[[Job], Any] | None = None,
+) -> Callable[[Handler], Handler]:
     def deco(fn: Handler) -> Handler:
         if name in REGISTRY and REGISTRY[name].handler is not fn:
             raise RuntimeError(f"operation {name!r} registered twice")
-        REGISTRY[name] = Operation(name, summary, fn, inline)
+        REGISTRY[name] = Operation(name, summary, fn, inline, isolate, batch, batch_key)
         return fn
 
     return deco

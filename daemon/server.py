@@ -1,39 +1,57 @@
-"""The DHI daemon: a ZeroMQ ROUTER loop, a job table and a worker pool.
+"""The DHI daemon: a ZeroMQ ROUTER loop, a job table, fair queues and execution lanes.
 
-The socket loop only parses, routes and forwards; every operation that is not
-marked `inline` runs on the worker pool, so a long job never blocks the loop.
-Workers hand their replies back through a queue and wake the loop with an empty
-message on an inproc PUSH/PULL pair, because a ZeroMQ socket must only be used from
-the thread that owns it. Image data is never copied on the way: requests are parsed
-from zero-copy frames, and results are sent from the arrays' own memory.
+The socket loop only parses, admits, routes and forwards; it never runs a job, except the
+few `inline` ones (ping, info, cancel, stats). Every other job is admitted by the scheduler
+(bounded per client and in total, else `busy` with a retry-after hint) into a round-robin
+queue, and taken from there by an execution lane:
+
+- thread lanes (`--workers N`) run ops in this process, where `job.context` is the Server;
+- process lanes (`--procs M`) each own one supervised worker process (daemon/workers.py)
+  and run the ops registered with `isolate=True` (model inference), batched when the op
+  has a batch hook.
+
+Lanes hand their replies back through a queue and wake the loop with an empty message on an
+inproc PUSH/PULL pair, because a ZeroMQ socket must only be used from the thread that owns
+it. Image data is never copied on the way: requests are parsed from zero-copy frames, and
+results are sent from the arrays' own memory (or forwarded frame by frame from a worker).
+
+Security (daemon/security.py): loopback and ipc binds are open; any other bind needs CURVE
+keys and an authorised-clients folder, checked by a ZAP handler that logs every rejection.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
+import shutil
 import signal
+import sys
+import tempfile
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
-from daemon import __version__, ops
+from daemon import __version__, device, ops
+from daemon.metrics import Metrics
 from daemon.protocol import (
     PROTOCOL,
     Limits,
     ProtocolError,
     build_error,
     build_progress,
-    build_result,
+    dumps,
     parse_request,
     peek_id,
 )
+from daemon.scheduler import Busy, FairQueue, Scheduler, Task, default_batch_key
+from daemon.workers import WorkerFailed, WorkerProcess, execute, run_one
 
 log = logging.getLogger("dhi.server")
 
@@ -46,9 +64,22 @@ def default_endpoint() -> str:
 
 
 @dataclass
-class JobEntry:
-    job: ops.Job
-    started: float
+class StudioOptions:
+    """Studio-mode settings of `dhi serve` (defaults suit one artist on a laptop)."""
+
+    device: str = "cpu"  # already resolved by daemon.device.resolve
+    curve_dir: Path | None = None  # given explicitly: CURVE even on loopback
+    procs: int | None = None  # worker processes; None: 1 if any op is isolated, else 0
+    max_batch: int = 8
+    max_wait_ms: float = 5.0
+    worker_memory_mb: int = 4096
+    log_level: str = "info"
+
+
+def busy_error(rid: str | None, message: str, retry_after: float) -> list[bytes]:
+    """A v1 `busy` error with the optional `retry_after` hint (seconds), see PROTOCOL.md."""
+    error = {"code": "busy", "message": message, "retry_after": retry_after}
+    return [dumps({"dhi": PROTOCOL, "id": rid, "event": "error", "error": error})]
 
 
 class Server:
@@ -58,25 +89,74 @@ class Server:
         workers: int = 2,
         limits: Limits | None = None,
         context: zmq.Context | None = None,
+        options: StudioOptions | None = None,
     ) -> None:
         self.endpoint = endpoint or default_endpoint()
         self.workers = max(1, workers)
         self.limits = limits or Limits()
+        self.options = options or StudioOptions()
         self.ctx = context or zmq.Context.instance()
         self.started_at = time.time()
+        # Keys first: a daemon that must refuse to start says so before loading any model.
+        self._keys = self._load_keys()
         self.operations = ops.load_all()
-        self._jobs: dict[tuple[bytes, str], JobEntry] = {}
+        self._jobs: dict[tuple[bytes, str], Task] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._closing = threading.Event()
         self._local = threading.local()
         self._outbox: queue.SimpleQueue[list[Any]] = queue.SimpleQueue()
-        self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="dhi-worker")
         self.router: zmq.Socket | None = None
         self.bound_endpoint: str | None = None
         self._peers: dict[int, bytes] = {}  # connection fd -> client identity
+        self._owners: dict[bytes, str] = {}  # client identity -> fairness key
         self.state: dict[str, Any] = {}  # shared, daemon-wide state for feature modules
+        self.metrics = Metrics()
+        self.authenticator: Any = None
+        isolated = any(o.isolate for o in self.operations.values())
+        procs = self.options.procs
+        self.procs = max(0, procs if procs is not None else (1 if isolated else 0))
+        self.scheduler = Scheduler(
+            self.limits.max_jobs_per_client, self.limits.max_jobs_total, self.workers + self.procs
+        )
+        wait = self.options.max_wait_ms / 1000.0
+        self.max_batch = max(1, self.options.max_batch)
+        self._threadq = FairQueue("threads", self.max_batch, wait)
+        self._procq = FairQueue("processes", self.max_batch, wait)
+        self._worker_dir: Path | None = None
+        self._workers: list[WorkerProcess] = []
+        self._lanes: list[threading.Thread] = []
 
     # ---- lifecycle ----------------------------------------------------------------------
+
+    def _load_keys(self) -> Any:
+        """CURVE keys for non-loopback binds (required) or when a key folder was given;
+        None for an open loopback/ipc daemon. Raises CurveRequired or KeyFileError."""
+        from daemon import security
+
+        curve_dir = self.options.curve_dir
+        if curve_dir is None and security.is_loopback(self.endpoint):
+            return None
+        return security.server_keys(curve_dir or security.default_curve_dir(), self.endpoint)
+
+    def _secure(self, router: zmq.Socket) -> None:
+        from daemon import security
+
+        keys = self._keys
+        if keys is None:
+            return
+        auth = security.StudioAuthenticator(self.ctx, keys.authorised)
+        auth.start_curve()
+        self.authenticator = auth
+        security.secure_server_socket(router, keys)
+        n = len(security.authorised_keys(keys.authorised))
+        log.info("CURVE on", extra={"authorised": str(keys.authorised), "clients": n})
+        if n == 0:
+            log.warning(
+                "no client is authorised yet: every connection will be refused; add one "
+                "with `dhi keys authorise CLIENT.key`",
+                extra={"folder": str(keys.authorised)},
+            )
 
     def bind(self) -> str:
         router = self.ctx.socket(zmq.ROUTER)
@@ -88,7 +168,14 @@ class Server:
         # Heartbeats find peers that vanished without closing TCP (a pulled cable).
         router.setsockopt(zmq.HEARTBEAT_IVL, 2000)
         router.setsockopt(zmq.HEARTBEAT_TIMEOUT, 6000)
-        router.bind(self.endpoint)
+        try:
+            self._secure(router)
+            router.bind(self.endpoint)
+        except BaseException:
+            router.close(linger=0)
+            if self.authenticator is not None:
+                self.authenticator.stop()
+            raise
         self.router = router
         self.bound_endpoint = router.getsockopt(zmq.LAST_ENDPOINT).decode()
         # ROUTER_NOTIFY is a draft API missing from pyzmq's wheels, so disconnects are found
@@ -97,8 +184,42 @@ class Server:
         self.monitor = router.get_monitor_socket(zmq.EVENT_DISCONNECTED)
         self.replies = self.ctx.socket(zmq.PULL)
         self.replies.bind(REPLY_ENDPOINT + f"-{id(self)}")
-        log.info("listening", extra={"endpoint": self.bound_endpoint, "workers": self.workers})
+        self._start_lanes()
+        log.info(
+            "listening",
+            extra={
+                "endpoint": self.bound_endpoint,
+                "workers": self.workers,
+                "procs": self.procs,
+                "device": device.current(),
+                "curve": self.authenticator is not None,
+                "max_batch": self.max_batch,
+            },
+        )
         return self.bound_endpoint
+
+    def _start_lanes(self) -> None:
+        for i in range(self.workers):
+            t = threading.Thread(target=self._thread_lane, name=f"dhi-worker-{i}", daemon=True)
+            t.start()
+            self._lanes.append(t)
+        if self.procs:
+            self._worker_dir = Path(tempfile.mkdtemp(prefix="dhi-workers-"))
+        for i in range(self.procs):
+            w = WorkerProcess(
+                i,
+                self.ctx,
+                device.current(),
+                self.options.worker_memory_mb,
+                self.options.log_level,
+                self._worker_dir,
+                self.limits,
+            )
+            self._workers.append(w)
+            t = threading.Thread(target=self._proc_lane, args=(w,), name=f"dhi-proc-{i}")
+            t.daemon = True
+            t.start()
+            self._lanes.append(t)
 
     def stop(self) -> None:
         self._stop.set()
@@ -125,16 +246,24 @@ class Server:
 
     def _shutdown(self) -> None:
         log.info("shutting down", extra={"jobs": len(self._jobs)})
+        self._closing.set()
+        for task in self._threadq.close() + self._procq.close():
+            self._finish(task, build_error(task.job.id, "cancelled", "the daemon is shutting down"))
         with self._lock:
-            for entry in self._jobs.values():
-                entry.job.cancel("the daemon is shutting down")
-        self._pool.shutdown(wait=True, cancel_futures=True)
+            for task in self._jobs.values():
+                task.job.cancel("the daemon is shutting down")
+        for t in self._lanes:
+            t.join(10)
         self._drain_replies()
         if self.router is not None:
             self.router.disable_monitor()
             self.monitor.close(linger=0)
             self.router.close(linger=0)
         self.replies.close(linger=0)
+        if self.authenticator is not None:
+            self.authenticator.stop()
+        if self._worker_dir is not None:
+            shutil.rmtree(self._worker_dir, ignore_errors=True)
         log.info("stopped")
 
     # ---- the socket loop ----------------------------------------------------------------
@@ -186,6 +315,13 @@ class Server:
             return
         if self._peers.get(fd) != identity:
             self._peers[fd] = identity
+            # With CURVE, fairness and per-client limits follow the artist's key, so that
+            # opening more connections does not buy a bigger share.
+            owner = identity.hex()
+            if self.authenticator is not None:
+                with contextlib.suppress(zmq.ZMQError):
+                    owner = "key:" + frame.get("User-Id")
+            self._owners[identity] = owner
 
     def _drain_monitor(self) -> None:
         while True:
@@ -197,8 +333,9 @@ class Server:
                 identity = self._peers.pop(int(event["value"]), None)
                 if identity is not None:
                     self._client_gone(identity)
+                    self._owners.pop(identity, None)
 
-    def _send(self, identity: bytes, frames: list[bytes]) -> None:
+    def _send(self, identity: bytes, frames: list[Any]) -> None:
         assert self.router is not None
         try:
             self.router.send_multipart([identity, *frames], copy=False)
@@ -225,45 +362,40 @@ class Server:
             return
         job = ops.Job(req.id, req.op, req.args, req.buffers, client=identity, context=self)
         if operation.inline:
-            self._send(identity, self._run(operation, job))
+            self._send(identity, run_one(operation, job))
             return
         key = (identity, req.id)
+        if key in self._jobs:
+            busy = f'a job with id "{req.id}" is already running for this client; use a new id'
+            self._send(identity, build_error(req.id, "bad_request", busy))
+            return
+        batch_key = None
+        if operation.batch is not None and self.max_batch > 1:
+            try:
+                batch_key = (operation.batch_key or default_batch_key)(job)
+            except ProtocolError as err:  # the op's own argument checks, answered at once
+                self._send(identity, build_error(req.id, err.code, err.message))
+                return
+            except Exception:  # noqa: BLE001 - an unkeyable job simply runs alone
+                log.exception("batch key failed", extra={"id": req.id, "op": req.op})
+        owner = self._owners.get(identity, identity.hex())
+        task = Task(job, operation, identity, owner, batch_key)
+        try:
+            self.scheduler.admit(task)
+        except Busy as busy:
+            self.metrics.busy(busy.scope)
+            self._send(identity, busy_error(req.id, busy.message, busy.retry_after))
+            return
         with self._lock:
-            mine = sum(1 for (c, _) in self._jobs if c == identity)
-            if key in self._jobs:
-                busy = f'a job with id "{req.id}" is already running for this client; use a new id'
-                self._send(identity, build_error(req.id, "bad_request", busy))
-                return
-            if mine >= self.limits.max_jobs_per_client:
-                self._send(
-                    identity,
-                    build_error(
-                        req.id,
-                        "busy",
-                        f"{mine} jobs already in flight for this client (limit "
-                        f"{self.limits.max_jobs_per_client}); retry after one finishes",
-                    ),
-                )
-                return
-            if len(self._jobs) >= self.limits.max_jobs_total:
-                self._send(
-                    identity,
-                    build_error(
-                        req.id,
-                        "busy",
-                        f"the daemon is running {len(self._jobs)} jobs (limit "
-                        f"{self.limits.max_jobs_total}); retry in a few seconds",
-                    ),
-                )
-                return
-            self._jobs[key] = JobEntry(job, time.monotonic())
+            self._jobs[key] = task
         job._emit = lambda fraction, stage: self._push(
             identity, build_progress(job.id, fraction, stage)
         )
-        log.info("job started", extra={"id": req.id, "op": req.op})
-        self._pool.submit(self._work, operation, job, key)
+        lane = self._procq if operation.isolate and self.procs else self._threadq
+        log.info("job queued", extra={"id": req.id, "op": req.op, "client": owner[:16]})
+        lane.put(task)
 
-    # ---- workers ------------------------------------------------------------------------
+    # ---- execution lanes ----------------------------------------------------------------
 
     def _push(self, identity: bytes, frames: list[Any]) -> None:
         self._outbox.put([identity, *frames])
@@ -275,62 +407,153 @@ class Server:
             self._local.push = sock
         sock.send(b"")
 
-    def _run(self, operation: ops.Operation, job: ops.Job) -> list[bytes]:
-        try:
-            job.check_cancelled()
-            out = operation.handler(job)
-            return build_result(job.id, out.result, out.buffers)
-        except ProtocolError as err:
-            return build_error(job.id, err.code, err.message)
-        except MemoryError:
-            return build_error(
-                job.id, "too_large", "the job ran out of memory; send a smaller image"
-            )
-        except Exception as exc:  # noqa: BLE001
-            log.exception("job failed", extra={"id": job.id, "op": job.op})
-            return build_error(job.id, "internal", f"{job.op} failed: {type(exc).__name__}: {exc}")
+    def _begin(self, tasks: list[Task]) -> None:
+        now = time.monotonic()
+        for t in tasks:
+            t.started = now
+        first = tasks[0]
+        if first.batch_key is not None:
+            self.metrics.batch(first.operation.name, len(tasks))
+        log.info(
+            "job started",
+            extra={
+                "id": [t.job.id for t in tasks] if len(tasks) > 1 else first.job.id,
+                "op": first.job.op,
+                "batch": len(tasks),
+            },
+        )
 
-    def _work(self, operation: ops.Operation, job: ops.Job, key: tuple[bytes, str]) -> None:
-        t0 = time.monotonic()
+    def _finish(self, task: Task, frames: list[Any]) -> None:
+        """Send a task's final reply and forget it (exactly once per admitted task)."""
+        with self._lock:
+            if self._jobs.get(task.key) is task:
+                del self._jobs[task.key]
+        now = time.monotonic()
+        started = task.started or now
         try:
-            reply = self._run(operation, job)
-        finally:
-            with self._lock:
-                self._jobs.pop(key, None)
+            code = _outcome(frames)
+        except Exception:  # noqa: BLE001
+            code = "internal"
+        self.metrics.job_done(task.job.op, code, now - task.submitted, started - task.submitted)
+        self.scheduler.done(task, (now - started) if task.started else None)
         log.info(
             "job finished",
-            extra={"id": job.id, "op": job.op, "ms": round(1000 * (time.monotonic() - t0), 1)},
+            extra={
+                "id": task.job.id,
+                "op": task.job.op,
+                "outcome": code,
+                "ms": round(1000 * (now - started), 1),
+                "queued_ms": round(1000 * (started - task.submitted), 1),
+            },
         )
-        self._push(job.client, reply)
+        self._push(task.identity, frames)
+
+    def _thread_lane(self) -> None:
+        while not self._closing.is_set():
+            tasks = self._threadq.take()
+            if not tasks:
+                continue
+            self._begin(tasks)
+            replies = execute(tasks[0].operation, [t.job for t in tasks])
+            for task, frames in zip(tasks, replies, strict=True):
+                self._finish(task, frames)
+
+    def _proc_lane(self, worker: WorkerProcess) -> None:
+        try:
+            self._ensure_worker(worker, first=True)
+            while not self._closing.is_set():
+                tasks = self._procq.take()
+                if not tasks:
+                    continue
+                if not self._ensure_worker(worker):
+                    for t in tasks:
+                        self._finish(
+                            t,
+                            build_error(
+                                t.job.id,
+                                "internal",
+                                f"the worker process for {t.job.op} cannot start; "
+                                "see the daemon log for the reason",
+                            ),
+                        )
+                    continue
+                self._begin(tasks)
+                done: set[int] = set()
+
+                def on_reply(i: int, frames: list[Any], final: bool, tasks=tasks, done=done):
+                    if final:
+                        done.add(i)
+                        self._finish(tasks[i], frames)
+                    else:
+                        self._push(tasks[i].identity, frames)
+
+                try:
+                    worker.run([t.job for t in tasks], on_reply)
+                except (WorkerFailed, zmq.ZMQError) as exc:
+                    for i, t in enumerate(tasks):  # never silence: every job gets an answer
+                        if i not in done:
+                            self._finish(t, build_error(t.job.id, "internal", str(exc)))
+                    self._ensure_worker(worker, why=str(exc))
+                else:
+                    worker.recycle_if_over_cap(self._closing.is_set)
+        finally:
+            worker.stop()
+
+    def _ensure_worker(self, worker: WorkerProcess, first: bool = False, why: str = "") -> bool:
+        """Start (or restart) a lane's worker; False if it cannot be started now."""
+        if worker.alive() and not why:
+            return True
+        try:
+            if first:
+                worker.start(self._closing.is_set)
+            else:
+                worker.restart(why or "the worker was not running", self._closing.is_set)
+            return True
+        except WorkerFailed as exc:
+            log.error("worker failed to start", extra={"worker": worker.index, "why": str(exc)})
+            time.sleep(1.0)  # no tight restart loop on a worker that cannot start
+            return False
 
     # ---- job table ----------------------------------------------------------------------
 
+    def _dequeue(self, pred: Any) -> list[Task]:
+        return self._threadq.remove(pred) + self._procq.remove(pred)
+
     def _client_gone(self, identity: bytes) -> None:
         with self._lock:
-            mine = [e.job for (c, _), e in self._jobs.items() if c == identity]
-        for job in mine:
-            job.cancel("the client disconnected")
+            mine = [t for (c, _), t in self._jobs.items() if c == identity]
+        for task in mine:
+            task.job.cancel("the client disconnected")
+        for task in self._dequeue(lambda t: t.identity == identity):
+            self._finish(task, build_error(task.job.id, "cancelled", "the client disconnected"))
         if mine:
-            log.info("client gone, jobs cancelled", extra={"jobs": [j.id for j in mine]})
+            log.info("client gone, jobs cancelled", extra={"jobs": [t.job.id for t in mine]})
 
     def cancel(self, identity: bytes, target: str) -> bool:
         """Cancel `target`: the caller's own job of that id, else the only job anywhere with it."""
         with self._lock:
-            entry = self._jobs.get((identity, target))
-            if entry is None:
-                matches = [e for (_, rid), e in self._jobs.items() if rid == target]
-                entry = matches[0] if len(matches) == 1 else None
-        if entry is None:
+            task = self._jobs.get((identity, target))
+            if task is None:
+                matches = [t for (_, rid), t in self._jobs.items() if rid == target]
+                task = matches[0] if len(matches) == 1 else None
+        if task is None:
             return False
-        entry.job.cancel("cancelled by request")
+        task.job.cancel("cancelled by request")
+        for queued in self._dequeue(lambda t: t is task):  # never started: answer it now
+            self._finish(queued, build_error(queued.job.id, "cancelled", "cancelled by request"))
         return True
 
     def jobs(self) -> list[dict[str, Any]]:
         now = time.monotonic()
         with self._lock:
             return [
-                {"id": rid, "op": e.job.op, "seconds": round(now - e.started, 3)}
-                for (_, rid), e in self._jobs.items()
+                {
+                    "id": rid,
+                    "op": t.job.op,
+                    "seconds": round(now - t.submitted, 3),
+                    "state": "running" if t.started else "queued",
+                }
+                for (_, rid), t in self._jobs.items()
             ]
 
     def describe(self) -> dict[str, Any]:
@@ -348,21 +571,85 @@ class Server:
             "models": [m.as_json() for m in weights.statuses()],
             "limits": self.limits.as_dict(),
             "jobs_in_flight": len(self._jobs),
+            "device": device.current(),
+            "curve": self.authenticator is not None,
         }
 
+    def stats(self) -> dict[str, Any]:
+        """Health and metrics for the `stats` op and `dhi stats`."""
+        with self._lock:
+            running = sum(1 for t in self._jobs.values() if t.started is not None)
+            in_flight = len(self._jobs)
+        workers = [w.describe() for w in self._workers]
+        out: dict[str, Any] = {
+            "version": __version__,
+            "endpoint": self.bound_endpoint,
+            "uptime_s": round(time.time() - self.started_at, 1),
+            "device": device.describe(),
+            "security": {
+                "curve": self.authenticator is not None,
+                "rejected_handshakes": getattr(self.authenticator, "rejected", 0),
+            },
+            "queues": {
+                q.name: {"depth": q.depth(), "by_client": _top(q.depths())}
+                for q in (self._threadq, self._procq)
+            },
+            "jobs_in_flight": in_flight,
+            "running": running,
+            "admission": self.scheduler.totals(),
+            "limits": {
+                "max_jobs_per_client": self.limits.max_jobs_per_client,
+                "max_jobs_total": self.limits.max_jobs_total,
+            },
+            "batching": {"max_batch": self.max_batch, "max_wait_ms": self.options.max_wait_ms},
+            "lanes": {"threads": self.workers, "processes": self.procs},
+            "workers": workers,
+            "worker_restarts": sum(w["restarts"] for w in workers),
+            "worker_recycles": sum(w["recycled"] for w in workers),
+        }
+        out.update(self.metrics.snapshot())
+        return out
 
-def run_server(endpoint: str | None, workers: int, limits: Limits) -> int:
-    server = Server(endpoint, workers, limits)
+
+def _top(depths: dict[str, int], n: int = 10) -> dict[str, int]:
+    top = sorted(depths.items(), key=lambda kv: -kv[1])[:n]
+    return {owner[:16]: d for owner, d in top}
+
+
+def _outcome(frames: list[Any]) -> str:
+    import json
+
+    header = json.loads(bytes(frames[0]))
+    if header.get("event") == "error":
+        return str((header.get("error") or {}).get("code", "internal"))
+    return "ok"
+
+
+def run_server(
+    endpoint: str | None, workers: int, limits: Limits, options: StudioOptions | None = None
+) -> int:
+    from daemon.security import CurveRequired, KeyFileError
+
+    options = options or StudioOptions()
+    device.set_current(options.device)
     try:
+        server = Server(endpoint, workers, limits, options=options)
         server.bind()
+    except (CurveRequired, KeyFileError) as exc:
+        log.error("cannot start", extra={"why": str(exc)})
+        print(f"dhi serve: {exc}", file=sys.stderr, flush=True)
+        return 2
     except zmq.ZMQError as exc:
-        log.error("cannot bind", extra={"endpoint": server.endpoint, "why": str(exc)})
+        endpoint = endpoint or default_endpoint()
+        log.error("cannot bind", extra={"endpoint": endpoint, "why": str(exc)})
         print(
-            f"dhi serve: cannot bind {server.endpoint}: {exc}. Is another daemon running? "
+            f"dhi serve: cannot bind {endpoint}: {exc}. Is another daemon running? "
             "Pick another address with --bind.",
             flush=True,
         )
         return 2
+    if server.procs == 0:
+        device.warm_up()  # no worker processes: models run (and warm up) in this process
 
     def on_signal(signum: int, _frame: Any) -> None:
         log.info("signal", extra={"signal": signal.Signals(signum).name})

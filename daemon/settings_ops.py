@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from daemon.hatch.light import ELEVATION_RANGE
 from daemon.ops import Job, Result, arg_bool, arg_str, image_buffer, register
 from daemon.protocol import BadInput
 
@@ -95,9 +96,11 @@ def check_azimuth(value: Any) -> float:
 
 def check_elevation(value: Any) -> float:
     el = _number("elevation", value)
-    if not 0.0 <= el <= 90.0:
+    lo, hi = ELEVATION_RANGE  # the one light convention, daemon/hatch/light.py
+    if not lo <= el <= hi:
         raise BadInput(
-            f'setting "elevation" must be between 0 (horizon) and 90 (overhead) degrees, got {el:g}'
+            f'setting "elevation" must be between {lo:g} (horizon) and {hi:g} (overhead) '
+            f"degrees, got {el:g}"
         )
     return el
 

@@ -1,0 +1,1 @@
+"""Network definitions shared by training/ and the daemon's inference code."""

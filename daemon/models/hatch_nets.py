@@ -26,6 +26,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -77,40 +78,61 @@ class HatchNetConfig:
 class NoiseDropout(nn.Module):
     """Dropout as the generator's noise (§4.5).
 
-    Training: ordinary dropout. Inference: off by default (deterministic, tile-consistent);
-    inside `dropout_noise(model, seed)` it draws masks from a seeded generator, so the
-    same seed gives the same variation.
+    Training: ordinary dropout. Inference: off unless a keep-mask (already divided by
+    1 - p) is set through `noise_masks`, so the same seed gives the same variation in
+    torch and in the ONNX export (where the masks are graph inputs).
     """
 
     def __init__(self, p: float) -> None:
         super().__init__()
         self.p = p
-        self.generator: torch.Generator | None = None
+        self.mask: torch.Tensor | None = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.p <= 0:
             return x
         if self.training:
             return F.dropout(x, self.p, training=True)
-        if self.generator is None:
+        if self.mask is None:
             return x
-        keep = torch.rand(x.shape, generator=self.generator, dtype=torch.float32) >= self.p
-        return x * keep.to(x.dtype) / (1.0 - self.p)
+        return x * self.mask
+
+
+def noise_layers(model: nn.Module) -> list[tuple[NoiseDropout, int, int]]:
+    """Every NoiseDropout of a generator with (channels, downscale factor), in call order."""
+    found = []
+    for unet in (m for m in model.modules() if isinstance(m, UNetGenerator)):
+        for j, block in enumerate(unet.up):
+            if isinstance(block.noise, NoiseDropout):
+                factor = 2 ** (unet.depth - 1 - j)
+                found.append((block.noise, block.conv.out_channels, factor))
+    return found
+
+
+def make_noise(model: nn.Module, batch: int, h: int, w: int, seed: int) -> list[np.ndarray]:
+    """Seeded keep-masks for every noise layer of `model` at padded input size h x w."""
+    rng = np.random.default_rng(seed)
+    masks = []
+    for layer, c, f in noise_layers(model):
+        keep = rng.random((batch, c, h // f, w // f)) >= layer.p
+        masks.append((keep / (1.0 - layer.p)).astype(np.float32))
+    return masks
 
 
 @contextmanager
-def dropout_noise(model: nn.Module, seed: int | None) -> Iterator[None]:
-    """Turn on seeded dropout noise in every NoiseDropout of `model` (eval mode only)."""
-    layers = [m for m in model.modules() if isinstance(m, NoiseDropout)]
-    if seed is not None:
-        gen = torch.Generator().manual_seed(int(seed))
-        for m in layers:
-            m.generator = gen
+def noise_masks(model: nn.Module, masks: list[torch.Tensor] | None) -> Iterator[None]:
+    """Apply explicit dropout keep-masks (eval mode); None leaves the noise off."""
+    layers = [layer for layer, _, _ in noise_layers(model)]
+    if masks is not None:
+        if len(masks) != len(layers):
+            raise ValueError(f"{len(layers)} noise layers, but {len(masks)} masks")
+        for layer, m in zip(layers, masks, strict=True):
+            layer.mask = m
     try:
         yield
     finally:
-        for m in layers:
-            m.generator = None
+        for layer in layers:
+            layer.mask = None
 
 
 # ---- U-Net blocks -------------------------------------------------------------------------

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
+from skimage.morphology import skeletonize
 
 
 @dataclass
@@ -64,7 +66,9 @@ def find_vertices(
     labels = np.zeros(prob.shape, np.int32)
     next_label = 1
     # Islands much larger than the typical one are the ones that may hold several vertices.
-    typical = float(np.median(areas[1:][areas[1:] >= min_area])) if (areas[1:] >= min_area).any() else 0
+    typical = (
+        float(np.median(areas[1:][areas[1:] >= min_area])) if (areas[1:] >= min_area).any() else 0
+    )
     slices = ndimage.find_objects(islands)
     for k, sl in enumerate(slices, start=1):
         if sl is None or areas[k] < min_area:
@@ -86,3 +90,225 @@ def find_vertices(
     x = np.bincount(lab, weights=w * cols, minlength=count + 1)[1:] / wsum
     y = np.bincount(lab, weights=w * rows, minlength=count + 1)[1:] / wsum
     return Vertices(np.stack([x, y], axis=1).astype(np.float32), labels)
+
+
+# ---- degree-2 chain vertices along curved ink -----------------------------------------------
+
+
+@dataclass
+class _Arc:
+    path: np.ndarray  # (K, 2) float32 (x, y), ordered
+    closed: bool
+    nodes: tuple[int | None, int | None]  # branch node at each end, if any
+
+
+def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
+    """Cut a one-pixel skeleton at its branch pixels into ordered arcs.
+
+    Returns the arcs and the branch nodes (M, 2) (x, y): each 8-connected cluster of pixels
+    with three or more skeleton neighbours is one node, where the vertex mask may have missed
+    a junction (or two strokes merge into one blob of ink).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    sk = skeleton.astype(bool)
+    # A branch pixel has three or more separate runs of skeleton around it (crossing number):
+    # counting neighbours instead would take every staircase step for a junction.
+    pad = np.pad(sk, 1).astype(np.int8)
+    h, w = sk.shape
+    ring = [pad[r : r + h, c : c + w] for r, c in ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0))]
+    runs = sum(((ring[k] == 0) & (ring[(k + 1) % 8] == 1)).astype(np.int8) for k in range(8))
+    branch = sk & (runs >= 3)
+    node_lab, n_nodes = ndimage.label(branch, structure=np.ones((3, 3)))
+    if n_nodes:
+        nodes = np.asarray(
+            ndimage.center_of_mass(branch, node_lab, range(1, n_nodes + 1)), np.float64
+        )[:, ::-1].astype(np.float32)
+    else:
+        nodes = np.zeros((0, 2), np.float32)
+    # Which node touches each pixel (for the arc ends): grow node labels by one pixel.
+    near_node = cv2.dilate(node_lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(int)
+    arcs_mask = sk & ~branch
+    rows, cols = np.nonzero(arcs_mask)
+    n = len(rows)
+    if n == 0:
+        return [], nodes
+    index = np.full(sk.shape, -1, np.int64)
+    index[rows, cols] = np.arange(n)
+    h, w = sk.shape
+    src, dst = [], []
+    for dr, dc in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        r2, c2 = rows + dr, cols + dc
+        ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
+        j = np.full(n, -1, np.int64)
+        j[ok] = index[r2[ok], c2[ok]]
+        hit = j >= 0
+        src.append(np.flatnonzero(hit))
+        dst.append(j[hit])
+    s_, d_ = np.concatenate(src), np.concatenate(dst)
+    graph = coo_matrix(
+        (np.ones(2 * len(s_)), (np.concatenate([s_, d_]), np.concatenate([d_, s_]))),
+        shape=(n, n),
+    ).tocsr()
+    degree = np.diff(graph.indptr)
+    n_comp, comp = connected_components(graph, directed=False)
+    order = np.argsort(comp, kind="stable")
+    starts = np.searchsorted(comp[order], np.arange(n_comp + 1))
+    arcs: list[_Arc] = []
+    for c in range(n_comp):
+        members = order[starts[c] : starts[c + 1]]
+        first = int(members[0])
+        touching = np.unique(near_node[rows[members], cols[members]])
+        closed = bool(np.all(degree[members] == 2)) and len(members) >= 4 and touching.max() == 0
+        nodes_order, _ = breadth_first_order(graph, first, directed=False)
+        a = int(nodes_order[-1])
+        nodes_order, pred = breadth_first_order(graph, a, directed=False)
+        b = int(nodes_order[-1])
+        walk = [b]
+        while walk[-1] != a:
+            walk.append(int(pred[walk[-1]]))
+        walk_arr = np.asarray(walk)
+        path = np.stack([cols[walk_arr], rows[walk_arr]], axis=1).astype(np.float32)
+        ends: list[int | None] = []
+        for e in (walk_arr[0], walk_arr[-1]):
+            k = int(near_node[rows[e], cols[e]])
+            ends.append(k - 1 if k > 0 else None)
+        arcs.append(_Arc(path, closed, (ends[0], ends[1])))
+    return arcs, nodes
+
+
+@dataclass
+class Chains:
+    """Degree-2 chain vertices and the pairs they may form (their trace neighbours)."""
+
+    points: np.ndarray  # (K, 2) float32 (x, y); vertex index = number of islands + k
+    links: set[tuple[int, int]]  # admissible pairs (i < j) that involve a chain vertex
+
+
+def chain_vertices(
+    p_edge: np.ndarray,
+    vertices: Vertices,
+    tolerance: float = 0.8,
+    edge_threshold: float = 0.5,
+    min_gap: float = 2.0,
+    pen_width: float = 1.0,
+) -> Chains:
+    """Degree-2 vertices that let straight pair tests follow curved ink.
+
+    Curvature-driven placement on the traced edge mask: thin each edge-mask piece between
+    vertex islands to its centreline, simplify that polyline to ``tolerance`` px
+    (Douglas-Peucker), and add its corners as vertices. A piece end that no island covers
+    (a stroke end the vertex mask missed) becomes a vertex too. A chain vertex may only pair
+    with its neighbours along the trace (another chain vertex, or the island where the trace
+    ends): that is what keeps chords and cross-links between chains out of the graph.
+    """
+    n_isl = len(vertices)
+    empty = Chains(np.zeros((0, 2), np.float32), set())
+    islands = vertices.labels > 0
+    grown = cv2.dilate(islands.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    edge_bin = (p_edge > edge_threshold) & ~grown
+    if not edge_bin.any():
+        return empty
+    skeleton = skeletonize(edge_bin)
+    # Distance from each pixel to the nearest island, and which island that is.
+    if islands.any():
+        near_island, (ri, ci) = ndimage.distance_transform_edt(~islands, return_indices=True)
+    else:
+        near_island = np.full(islands.shape, np.inf)
+        ri = ci = None
+    radii = island_radii(vertices)
+    reach = float(radii.max()) + min_gap if len(radii) else min_gap
+    # Thinning bends a line's last pen/2 px towards a corner of its flat end: corners that
+    # close to an island or to a free end are artefacts, not curvature.
+    hook = pen_width / 2 + min_gap
+    arcs, nodes = _trace(skeleton)
+    pts: list[np.ndarray] = []
+    traces: list[list[int]] = []  # vertex indices along each trace
+
+    def island_at(x: float, y: float) -> int | None:
+        xi, yi = int(round(x)), int(round(y))
+        if ri is None or near_island[yi, xi] > reach:
+            return None
+        return int(vertices.labels[ri[yi, xi], ci[yi, xi]]) - 1
+
+    # Branch nodes near an island are that island; the others are new vertices.
+    node_vertex: list[int] = []
+    for x, y in nodes:
+        isl = island_at(x, y)
+        if isl is None:
+            node_vertex.append(n_isl + len(pts))
+            pts.append(np.array([x, y], np.float32))
+        else:
+            node_vertex.append(isl)
+    all_points = lambda k: vertices.points[k] if k < n_isl else pts[k - n_isl]  # noqa: E731
+    for arc in arcs:
+        path, closed = arc.path, arc.closed
+        # A trace that runs into an island or a branch node starts (or ends) at that vertex,
+        # so the simplification measures its corners from where the edge will really start.
+        end_vertex: list[int | None] = [None, None]
+        if not closed:
+            for side, e in ((0, path[0]), (1, path[-1])):
+                node = arc.nodes[side]
+                end_vertex[side] = node_vertex[node] if node is not None else island_at(*e)
+            if end_vertex[0] is not None:
+                path = np.concatenate([all_points(end_vertex[0])[None], path])
+            if end_vertex[1] is not None:
+                path = np.concatenate([path, all_points(end_vertex[1])[None]])
+            length = float(np.hypot(*np.diff(path, axis=0).T).sum())
+            if (end_vertex[0] is None) != (end_vertex[1] is None) and length < hook:
+                continue  # a thinning spur
+        if len(path) < 2:
+            continue
+        poly = cv2.approxPolyDP(
+            path.astype(np.float32).reshape(-1, 1, 2), tolerance, closed
+        ).reshape(-1, 2)
+        if closed and len(poly) < 3:
+            poly = path[np.linspace(0, len(path) - 1, 4)[:3].astype(int)]
+        free_ends = [] if closed else [
+            e for side, e in ((0, poly[0]), (1, poly[-1])) if end_vertex[side] is None
+        ]
+        seq: list[int] = []
+        for k, pt in enumerate(poly):
+            if not closed and k in (0, len(poly) - 1):
+                v = end_vertex[0 if k == 0 else 1]
+                if v is not None:
+                    seq.append(v)
+                    continue
+            elif float(near_island[int(pt[1]), int(pt[0])]) < hook or any(
+                np.hypot(*(pt - e)) < hook for e in free_ends
+            ):
+                continue
+            seq.append(n_isl + len(pts))
+            pts.append(pt.astype(np.float32))
+        if closed and len(seq) > 2:
+            seq.append(seq[0])
+        traces.append(seq)
+    if not pts:
+        return empty
+    arr = np.asarray(pts, np.float32).reshape(-1, 2)
+    # Two traced pieces that run side by side may both put a corner at one place: keep one.
+    alias = np.arange(n_isl + len(arr))
+    for a, b in sorted(cKDTree(arr).query_pairs(min_gap)):
+        ra, rb = alias[n_isl + a], alias[n_isl + b]
+        if ra != n_isl + a or rb != n_isl + b:
+            continue
+        alias[n_isl + b] = n_isl + a
+    keep = alias[n_isl:] == np.arange(n_isl, n_isl + len(arr))
+    new_index = np.full(len(alias), -1)
+    new_index[:n_isl] = np.arange(n_isl)
+    new_index[n_isl:][keep] = n_isl + np.arange(int(keep.sum()))
+    links: set[tuple[int, int]] = set()
+    for seq in traces:
+        mapped = [int(new_index[alias[v]]) for v in seq]
+        for a, b in zip(mapped[:-1], mapped[1:], strict=True):
+            if a != b and max(a, b) >= n_isl:
+                links.add((min(a, b), max(a, b)))
+    return Chains(arr[keep], links)
+
+
+def island_radii(vertices: Vertices) -> np.ndarray:
+    """Equivalent-disc radius of each vertex's island (0 for none), px."""
+    n = len(vertices)
+    areas = np.bincount(vertices.labels.ravel(), minlength=n + 1)[1 : n + 1]
+    return np.sqrt(areas / np.pi).astype(np.float64)

@@ -1,0 +1,134 @@
+"""Hatching speed on this CPU: DM against pix2pix's unet_256, eager against ONNX Runtime,
+and the daemon's pipeline at 256², 512² and 1024² canvases, all in the same run.
+
+    .venv/bin/python benchmarks/bench_hatch.py [--threads 2] [--repeats 15]
+
+The baseline is pix2pix's `unet_256` (ngf 64, 8 downsamplings, 54.4M parameters, what
+the SHAD3S code trains), randomly initialised: weights do not change the cost. DM is the
+shipped model (daemon/weights/hatch_dm.*) when present, else the same architecture at
+random. Times are medians of wall-clock milliseconds per 256x256 image, batch 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from daemon.hatch.gnomon import render_gnomon  # noqa: E402
+from daemon.hatch.infer import HatchModel, hatch_canvas  # noqa: E402
+from daemon.models.hatch_nets import (  # noqa: E402
+    HatchNetConfig,
+    build_generator,
+    count_parameters,
+)
+
+
+def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(1000 * (time.perf_counter() - t0))
+    return statistics.median(times)
+
+
+def shipped_dm() -> tuple[HatchModel, str]:
+    from daemon.weights import WeightsError, load_state
+
+    try:
+        state, card = load_state("hatch_dm")
+        return HatchModel.from_state(state, card), "shipped hatch_dm"
+    except WeightsError:
+        cfg = HatchNetConfig(variant="dm", ngf=16, depth=7)
+        card = {"net": cfg.as_dict(), "input_size": 256}
+        return HatchModel(build_generator(cfg), cfg, card), "DM architecture, random init"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=15)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    dm, dm_what = shipped_dm()
+    p2p_cfg = HatchNetConfig(variant="dm", ngf=64, depth=8, dropout=0.2)
+    p2p = HatchModel(build_generator(p2p_cfg), p2p_cfg, {"net": p2p_cfg.as_dict()})
+    x = np.ones((1, 1, 256, 256), np.float32)
+    x[:, :, 96:160, 96:160] = -1
+    t = np.ones((1, 4, 256, 256), np.float32)
+
+    rows: list[tuple[str, str, float]] = []
+    with torch.no_grad():
+        p2p_ms = median_ms(lambda: p2p.run(x, x, t, None), max(5, args.repeats // 2))
+        dm_ms = median_ms(lambda: dm.run(x, x, t, None), args.repeats)
+    rows.append(
+        (f"pix2pix unet_256 ngf64 ({count_parameters(p2p.gen) / 1e6:.1f}M), eager", "256²", p2p_ms)
+    )
+    rows.append((f"DM ngf{dm.cfg.ngf} ({count_parameters(dm.gen) / 1e6:.1f}M), eager", "256²", dm_ms))
+
+    ort_ms = None
+    try:
+        import onnxruntime  # noqa: F401
+
+        from training.hatch.export import export_onnx
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = export_onnx(dm.gen, Path(tmp) / "dm.onnx")
+            dm_ort = HatchModel(dm.gen, dm.cfg, dm.card)
+            dm_ort.use_onnx(str(path), threads=args.threads)
+            ort_ms = median_ms(lambda: dm_ort.run(x, x, t, None), args.repeats)
+            rows.append(("DM, ONNX Runtime", "256²", ort_ms))
+            e2e_models = [("eager", dm), ("ONNX Runtime", dm_ort)]
+            e2e = end_to_end(e2e_models, args.repeats)
+    except ImportError as exc:
+        print(f"(ONNX Runtime or onnx not installed: {exc}; eager only)")
+        e2e = end_to_end([("eager", dm)], args.repeats)
+
+    print(f"hatching benchmark: {args.threads} torch/ORT threads, DM = {dm_what}\n")
+    print(f"| {'network':<44} | size | median ms | vs pix2pix |")
+    print(f"|{'-' * 46}|------|-----------|------------|")
+    for name, size, ms in rows:
+        print(f"| {name:<44} | {size} | {ms:9.1f} | {p2p_ms / ms:9.1f}x |")
+    if ort_ms is not None:
+        print(f"\nONNX Runtime vs eager torch for DM: {dm_ms / ort_ms:.2f}x faster")
+    print("\nend to end (`hatch` pipeline: framing, gnomon, texture, network, map back):")
+    print(f"| {'canvas':<10} | {'backend':<13} | median ms |")
+    print(f"|{'-' * 12}|{'-' * 15}|-----------|")
+    for (size, backend), ms in e2e.items():
+        print(f"| {size:<10} | {backend:<13} | {ms:9.1f} |")
+    return 0
+
+
+def end_to_end(models: list[tuple[str, HatchModel]], repeats: int) -> dict:
+    tex = np.random.default_rng(0).integers(0, 256, (4, 256, 256)).astype(np.uint8)
+    out = {}
+    for side in (256, 512, 1024):
+        canvas = np.full((side, side), 255, np.uint8)
+        cv2.rectangle(canvas, (side // 3, side // 3), (2 * side // 3, 2 * side // 3), 0, 2)
+        cv2.circle(canvas, (side // 2, side // 3), side // 8, 0, 2)
+        for backend, model in models:
+
+            def run(model: HatchModel = model, canvas: np.ndarray = canvas) -> None:
+                hatch_canvas(model, canvas, lambda s: render_gnomon(135, 40, s), tex, seed=1)
+
+            out[(f"{side}²", backend)] = median_ms(run, max(5, repeats // 2))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,421 @@
+"""Hatching inference on an artist's canvas of any size (thesis §4.5-4.6, DHI issue 7).
+
+The models learn on square frames in which the object fills a typical fraction of the
+frame, with room around it for the cast shadow. A canvas is brought into that framing:
+
+1. **crop** to the ink's bounding box plus a margin for the shadow, as a square frame
+   whose side is the box's long side / the training fill ratio (keeping the aspect);
+2. **resize** the frame to the working resolution (the model's training size by default);
+3. **infer** in one pass, or for larger working resolutions in overlapping tiles blended
+   with raised-cosine weights, so that no seam shows; the gnomon hint and one texture
+   window shared by all tiles make every tile see the same conditions;
+4. **map back** to canvas pixels. The result is exactly the canvas size: an RGBA layer of
+   black ink whose alpha carries the hatching (the artist's own lines are removed from it,
+   so it composites over them), optionally the SP masks.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from daemon.models.hatch_nets import (
+    MASKS,
+    HatchNetConfig,
+    build_generator,
+    make_noise,
+    noise_layers,
+    noise_masks,
+)
+
+INK_THRESHOLD = 0.25  # ink fraction above which a pixel counts as a drawn line
+DEFAULT_FILL = 0.55  # long side of the object's box / frame side, when the card has none
+MAX_WORKING = 2048  # largest working resolution (model pixels per frame side)
+
+
+class HatchInputError(ValueError):
+    """Bad input to the hatching pipeline; the message says what to change."""
+
+
+@dataclass
+class Framing:
+    """Where objects sit in a training frame (measured on the training contours)."""
+
+    fill: float = DEFAULT_FILL  # box long side / frame side
+    center: tuple[float, float] = (0.5, 0.5)  # box centre (y, x) as a fraction of the frame
+
+    @classmethod
+    def from_card(cls, card: dict[str, Any]) -> Framing:
+        f = card.get("framing") or {}
+        fill = float(f.get("fill", DEFAULT_FILL))
+        cy, cx = f.get("center", (0.5, 0.5))
+        if not 0.05 <= fill <= 1.0:
+            fill = DEFAULT_FILL
+        return cls(fill, (float(cy), float(cx)))
+
+
+@dataclass
+class HatchResult:
+    layer: np.ndarray  # H x W x 4 uint8: black ink, alpha = hatching
+    sketch: np.ndarray  # H x W uint8 grey: the completed sketch as the model drew it
+    masks: dict[str, np.ndarray] = field(default_factory=dict)  # SP/SE: H x W uint8 each
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def pad_unit(x: np.ndarray, multiple: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """Pad (B, C, H, W) [-1, 1] arrays with white paper up to a multiple; return the crop."""
+    h, w = x.shape[-2:]
+    ph, pw = (-h) % multiple, (-w) % multiple
+    top, left = ph // 2, pw // 2
+    if ph or pw:
+        x = np.pad(x, ((0, 0), (0, 0), (top, ph - top), (left, pw - left)), constant_values=1.0)
+    return np.ascontiguousarray(x, np.float32), (top, top + h, left, left + w)
+
+
+class OnnxRunner:
+    """The same generator exported to ONNX (noise masks are graph inputs), run by ONNX Runtime."""
+
+    def __init__(self, path: str, threads: int) -> None:
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        so.inter_op_num_threads = 1
+        # A shared, busy CPU: spinning worker threads would steal time from everyone.
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.session = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        self.inputs = [i.name for i in self.session.get_inputs()]
+        self.outputs = [o.name for o in self.session.get_outputs()]
+
+    def run(self, arrays: list[np.ndarray], noise: list[np.ndarray]) -> dict[str, np.ndarray]:
+        feeds = dict(zip(self.inputs, [*arrays, *noise], strict=True))
+        return dict(zip(self.outputs, self.session.run(None, feeds), strict=True))
+
+
+class HatchModel:
+    """A loaded generator with its card: `run(cnt, ill, tex, seed)` on [-1, 1] arrays.
+
+    Runs on ONNX Runtime when the card's ONNX export is present and intact (it measured
+    about 2x faster than eager torch on these CPUs, see benchmarks/bench_hatch.py), else
+    on eager torch; both take the same seeded dropout masks, so a seed means the same.
+    """
+
+    def __init__(self, gen: torch.nn.Module, cfg: HatchNetConfig, card: dict[str, Any]):
+        self.gen = gen.eval()
+        self.cfg = cfg
+        self.card = card
+        self.size = int(card.get("input_size", 256))
+        self.framing = Framing.from_card(card)
+        self.onnx: OnnxRunner | None = None
+        self.backend = "torch"
+        self.backend_note = ""
+        self._lock = threading.Lock()  # noise masks live on the modules during a call
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any], card: dict[str, Any]) -> HatchModel:
+        cfg = HatchNetConfig.from_dict(card["net"])
+        gen = build_generator(cfg)
+        state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
+        gen.load_state_dict(state)
+        return cls(gen, cfg, card)
+
+    def use_onnx(self, path: str, threads: int = 2) -> None:
+        self.onnx = OnnxRunner(path, threads)
+        self.backend = "onnxruntime"
+
+    @property
+    def has_masks(self) -> bool:
+        return self.cfg.variant != "dm"
+
+    @torch.no_grad()
+    def run(
+        self, cnt: np.ndarray, ill: np.ndarray, tex: np.ndarray, seed: int | None
+    ) -> dict[str, np.ndarray]:
+        """Batched arrays in [-1, 1]: cnt, ill (B,1,H,W), tex (B,4,H,W) -> outputs (B,C,H,W).
+
+        `seed` None: no dropout noise (the mean prediction); an int: seeded noise.
+        """
+        padded = [pad_unit(a, self.cfg.multiple) for a in (cnt, ill, tex)]
+        arrays = [p[0] for p in padded]
+        y0, y1, x0, x1 = padded[0][1]
+        b, _, h, w = arrays[0].shape
+        if self.onnx is not None:
+            if seed is None:
+                noise = [
+                    np.ones((b, c, h // f, w // f), np.float32)
+                    for _, c, f in noise_layers(self.gen)
+                ]
+            else:
+                noise = make_noise(self.gen, b, h, w, seed)
+            out = self.onnx.run(arrays, noise)
+        else:
+            masks = None if seed is None else make_noise(self.gen, b, h, w, seed)
+            with (
+                self._lock,
+                noise_masks(
+                    self.gen, None if masks is None else [torch.from_numpy(m) for m in masks]
+                ),
+            ):
+                res = self.gen(*(torch.from_numpy(a) for a in arrays))
+            out = {k: v.numpy() for k, v in res.items()}
+        return {k: v[:, :, y0:y1, x0:x1] for k, v in out.items()}
+
+
+# ---- canvas preparation -------------------------------------------------------------------
+
+
+def ink_of(grey: np.ndarray) -> np.ndarray:
+    """Ink coverage in [0, 1] of a grey-on-white uint8 image."""
+    return 1.0 - grey.astype(np.float32) / 255.0
+
+
+def ink_bbox(ink: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) of the drawn lines, or None for an empty canvas."""
+    ys, xs = np.nonzero(ink > INK_THRESHOLD)
+    if len(ys) == 0:
+        return None
+    return int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+
+
+@dataclass
+class Frame:
+    """A square window onto the canvas (it may reach past the canvas edges)."""
+
+    y0: int
+    x0: int
+    side: int
+
+    def cut(self, grey: np.ndarray) -> np.ndarray:
+        """The window's pixels; outside the canvas is white paper."""
+        h, w = grey.shape
+        out = np.full((self.side, self.side), 255, np.uint8)
+        sy0, sx0 = max(0, self.y0), max(0, self.x0)
+        sy1, sx1 = min(h, self.y0 + self.side), min(w, self.x0 + self.side)
+        if sy1 > sy0 and sx1 > sx0:
+            out[sy0 - self.y0 : sy1 - self.y0, sx0 - self.x0 : sx1 - self.x0] = grey[
+                sy0:sy1, sx0:sx1
+            ]
+        return out
+
+    def paste(self, canvas: np.ndarray, window: np.ndarray) -> None:
+        """Write the window's part that lies on the canvas (in place)."""
+        h, w = canvas.shape[:2]
+        sy0, sx0 = max(0, self.y0), max(0, self.x0)
+        sy1, sx1 = min(h, self.y0 + self.side), min(w, self.x0 + self.side)
+        if sy1 > sy0 and sx1 > sx0:
+            canvas[sy0:sy1, sx0:sx1] = window[
+                sy0 - self.y0 : sy1 - self.y0, sx0 - self.x0 : sx1 - self.x0
+            ]
+
+
+def frame_for(bbox: tuple[int, int, int, int], framing: Framing) -> Frame:
+    """The square frame that shows the box as the training frames show their objects."""
+    y0, y1, x0, x1 = bbox
+    side = max(8, int(math.ceil(max(y1 - y0, x1 - x0) / framing.fill)))
+    cy, cx = (y0 + y1) / 2.0, (x0 + x1) / 2.0
+    fy = int(round(cy - framing.center[0] * side))
+    fx = int(round(cx - framing.center[1] * side))
+    return Frame(fy, fx, side)
+
+
+def resize(img: np.ndarray, side: int) -> np.ndarray:
+    """Square resize; area averaging going down keeps thin lines from vanishing."""
+    if img.shape[0] == side and img.shape[1] == side:
+        return img
+    interp = cv2.INTER_AREA if img.shape[0] > side else cv2.INTER_LINEAR
+    return cv2.resize(img, (side, side), interpolation=interp)
+
+
+def normalise_lines(grey: np.ndarray) -> np.ndarray:
+    """Darken faint lines (after heavy downscaling) so the strongest ink is black again."""
+    ink = ink_of(grey)
+    strong = ink[ink > 0.05]
+    if strong.size == 0:
+        return grey
+    peak = float(np.percentile(strong, 99))
+    if peak <= 0.0 or peak >= 0.95:
+        return grey
+    ink = np.clip(ink / peak, 0.0, 1.0)
+    return np.round(255.0 * (1.0 - ink)).astype(np.uint8)
+
+
+def texture_window(tex: np.ndarray, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    """A random (4, h, w) window of a (4, H, W) texture set, tiling it when it is smaller."""
+    if tex.ndim != 3 or tex.shape[0] != 4:
+        raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {tex.shape}")
+    _, th, tw = tex.shape
+    if th < h or tw < w:
+        tex = np.tile(tex, (1, -(-h // th) + 1, -(-w // tw) + 1))
+        _, th, tw = tex.shape
+    y = int(rng.integers(0, th - h + 1))
+    x = int(rng.integers(0, tw - w + 1))
+    return tex[:, y : y + h, x : x + w]
+
+
+def to_unit(img: np.ndarray) -> np.ndarray:
+    return img.astype(np.float32) * (2.0 / 255.0) - 1.0
+
+
+def from_unit(x: np.ndarray) -> np.ndarray:
+    return np.clip((x + 1.0) * 127.5 + 0.5, 0, 255).astype(np.uint8)
+
+
+# ---- tiling -------------------------------------------------------------------------------
+
+
+def tile_starts(length: int, tile: int, overlap: int) -> list[int]:
+    """Tile origins covering [0, length) with at least `overlap` pixels shared."""
+    if length <= tile:
+        return [0]
+    step = tile - overlap
+    n = int(math.ceil((length - tile) / step)) + 1
+    return [round(i * (length - tile) / (n - 1)) for i in range(n)]
+
+
+def blend_window(tile: int, overlap: int) -> np.ndarray:
+    """Raised-cosine weights: 1 in the middle, falling to ~0 across the overlap."""
+    i = np.arange(tile, dtype=np.float32) + 0.5
+    d = np.minimum(i, tile - i) / max(1, overlap)
+    w1 = np.where(d >= 1.0, 1.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(d, 0.0, 1.0)))
+    w1 = np.maximum(w1, 1e-3)  # canvas edges: the only tile there still counts
+    return np.outer(w1, w1).astype(np.float32)
+
+
+def infer_working(
+    model: HatchModel,
+    cnt: np.ndarray,
+    ill_tile: np.ndarray,
+    tex: np.ndarray,
+    seed: int | None,
+    tile: int | None = None,
+    overlap: int | None = None,
+    batch: int = 4,
+    progress: Callable[[float, str], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Run the model over a square working image (uint8 in), tiled when it is larger
+    than `tile`; returns float outputs in [-1, 1] of the working size, (C, R, R)."""
+    r = cnt.shape[0]
+    tile = tile or model.size
+    if r <= tile:
+        if ill_tile.shape[0] != r:
+            ill_tile = resize(ill_tile, r)
+        out = model.run(
+            to_unit(cnt)[None, None], to_unit(ill_tile)[None, None], to_unit(tex)[None], seed
+        )
+        return {k: v[0] for k, v in out.items()}
+    overlap = overlap if overlap is not None else tile // 4
+    starts = tile_starts(r, tile, overlap)
+    spots = [(y, x) for y in starts for x in starts]
+    weight = blend_window(tile, overlap)
+    acc: dict[str, np.ndarray] = {}
+    norm = np.zeros((r, r), np.float32)
+    ill = to_unit(ill_tile)[None]
+    for b0 in range(0, len(spots), batch):
+        chunk = spots[b0 : b0 + batch]
+        c = np.stack([to_unit(cnt[y : y + tile, x : x + tile])[None] for y, x in chunk])
+        t = np.stack([to_unit(tex[:, y : y + tile, x : x + tile]) for y, x in chunk])
+        i = np.stack([ill] * len(chunk))
+        out = model.run(c, i, t, None if seed is None else seed + b0)
+        for k, v in out.items():
+            a = acc.setdefault(k, np.zeros((v.shape[1], r, r), np.float32))
+            for n, (y, x) in enumerate(chunk):
+                a[:, y : y + tile, x : x + tile] += v[n] * weight
+        for y, x in chunk:
+            norm[y : y + tile, x : x + tile] += weight
+        if progress is not None:
+            progress(min(1.0, (b0 + len(chunk)) / len(spots)), "hatching tiles")
+    return {k: a / norm for k, a in acc.items()}
+
+
+# ---- the whole pipeline -------------------------------------------------------------------
+
+
+def hatch_canvas(
+    model: HatchModel,
+    grey: np.ndarray,
+    hint: Callable[[int], np.ndarray],
+    texture: np.ndarray,
+    seed: int | None = 0,
+    resolution: int | None = None,
+    keep_lines: bool = False,
+    want_masks: bool = False,
+    progress: Callable[[float, str], None] | None = None,
+) -> HatchResult:
+    """Hatch a grey-on-white H x W uint8 contour drawing; the layer is exactly H x W.
+
+    `hint(size)` renders the illumination hint (the gnomon) at a size; `texture` is the
+    (4, h, w) uint8 tone set; `seed` picks the texture window and the dropout noise
+    (None: no noise, the mean prediction); `resolution` is the working size per frame side.
+    """
+    if grey.ndim != 2 or grey.dtype != np.uint8:
+        raise HatchInputError(f"contour must be H x W uint8 grey, got {grey.shape} {grey.dtype}")
+    h, w = grey.shape
+    if want_masks and not model.has_masks:
+        raise HatchInputError(
+            f'variant "{model.cfg.variant}" predicts no illumination masks; use "sp" or "se"'
+        )
+    ink = ink_of(grey)
+    bbox = ink_bbox(ink)
+    empty_layer = np.zeros((h, w, 4), np.uint8)
+    if bbox is None:
+        return HatchResult(
+            empty_layer, np.full((h, w), 255, np.uint8), info={"empty": True, "bbox": None}
+        )
+    res = int(resolution or model.size)
+    if not 32 <= res <= MAX_WORKING:
+        raise HatchInputError(f"resolution must be in [32, {MAX_WORKING}], got {res}")
+    frame = frame_for(bbox, model.framing)
+    rng = np.random.default_rng(None if seed is None else seed)
+    cnt = normalise_lines(resize(frame.cut(grey), res))
+    tile = min(res, model.size)
+    ill = hint(tile)
+    if ill.shape != (tile, tile):
+        ill = resize(ill, tile)
+    tex = texture_window(texture, res, res, rng)
+    if progress is not None:
+        progress(0.1, "hatching")
+    out = infer_working(model, cnt, ill, tex, seed, tile=tile, progress=progress)
+
+    def back(x: np.ndarray) -> np.ndarray:
+        canvas = np.full((h, w), 255, np.uint8)
+        frame.paste(canvas, resize(from_unit(x), frame.side))
+        return canvas
+
+    sketch = back(out["sketch"][0])
+    alpha = ink_of(sketch)
+    if not keep_lines:
+        # The model redraws the contour (slightly moved by resampling): remove it, with a
+        # margin of one working pixel, so the layer holds hatching and shadow only.
+        scale = frame.side / res
+        radius = max(1, int(math.ceil(scale)))
+        lines = (ink > INK_THRESHOLD).astype(np.uint8)
+        lines = cv2.dilate(lines, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
+        alpha = alpha * (1.0 - lines) * (1.0 - ink)
+    layer = empty_layer
+    layer[:, :, 3] = np.clip(alpha * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    masks = {}
+    if want_masks:
+        masks = {name: back(out["masks"][i]) for i, name in enumerate(MASKS)}
+    info = {
+        "empty": False,
+        "bbox": list(bbox),
+        "frame": [frame.y0, frame.x0, frame.side],
+        "working": res,
+        "tiles": len(tile_starts(res, tile, tile // 4)) ** 2,
+    }
+    return HatchResult(layer, sketch, masks, info)
+
+
+def composite(grey: np.ndarray, layer: np.ndarray) -> np.ndarray:
+    """The artist's lines with the hatching layer laid over them (grey uint8)."""
+    a = layer[:, :, 3].astype(np.float32) / 255.0
+    ink_rgb = layer[:, :, :3].astype(np.float32).mean(axis=2)
+    out = grey.astype(np.float32) * (1.0 - a) + ink_rgb * a
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)

@@ -1,0 +1,234 @@
+"""The daemon's `hatch` operation: complete a contour drawing with hatching and shadow.
+
+Args: `azimuth`, `elevation` (degrees, the convention of `daemon.hatch.light`),
+`texture` (a bundled texture set's name; or send one buffer per textured tone,
+`tex_high`, `tex_mid`, `tex_shade`, `tex_shadow`), `variant` (dm | sp | se),
+`seed` (texture window and dropout noise), optional `resolution` (working pixels per
+frame side; larger canvases are tiled), `keep_lines`, `masks` (SP/SE only).
+Buffer `image`: the contour, any size, grey or RGB(A) (alpha is composited on white).
+Result buffer `layer`: RGBA of exactly the input size, black ink whose alpha is the
+hatching; with `masks`, grey buffers `mask_hi`, `mask_mid`, `mask_sha`, `mask_shw`.
+
+Models load when this module is imported (the daemon's start). A missing or corrupt
+weights file does not stop the daemon: the model is recorded as unavailable with the
+reason, `info` lists it so, and `hatch` answers with that reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from daemon import weights
+from daemon.hatch.infer import HatchInputError, HatchModel, hatch_canvas
+from daemon.imageio import to_gray_on_white
+from daemon.models.hatch_nets import MASKS, TONES, VARIANTS
+from daemon.ops import Job, Result, arg_bool, arg_int, arg_str, image_buffer, register
+from daemon.protocol import BadInput, TooLarge
+
+log = logging.getLogger("dhi.hatch")
+
+MAX_CANVAS_PIXELS = 16 * 1024 * 1024  # hatching memory grows with the canvas: 4096 x 4096
+TEXTURE_BUFFERS = tuple(f"tex_{t}" for t in TONES)
+MAX_TEXTURE_SIDE = 4096
+THREADS = max(1, int(os.environ.get("DHI_HATCH_THREADS", "2")))  # the target laptop: 2 cores
+
+# variant -> loaded model, or the reason it is unavailable
+MODELS: dict[str, HatchModel | str] = {}
+
+
+def weights_name(variant: str) -> str:
+    return f"hatch_{variant}"
+
+
+def load_models() -> dict[str, HatchModel | str]:
+    """Load every shipped variant (DM always reported); record each one's status."""
+    MODELS.clear()
+    for variant in VARIANTS:
+        name = weights_name(variant)
+        has_files = any((weights.WEIGHTS_DIR / f"{name}{ext}").exists() for ext in (".pt", ".json"))
+        if variant != "dm" and not has_files:
+            continue  # SP/SE are reported only when shipped
+        try:
+            state, card = weights.load_state(name)
+            model = HatchModel.from_state(state, card)
+        except Exception as exc:  # noqa: BLE001 - any failure must leave the daemon running
+            reason = str(exc) if isinstance(exc, weights.WeightsError) else f"{exc!r}"
+            if not has_files:
+                reason = (
+                    f"no weights in {weights.WEIGHTS_DIR} ({name}.pt / {name}.json); "
+                    "train them with `dhi train-hatch` (docs/hatching.md)"
+                )
+            MODELS[variant] = reason
+            weights.record(weights.ModelStatus(name, variant, None, False, reason))
+            log.warning("hatching model %s unavailable: %s", name, reason)
+            continue
+        note = attach_onnx(model, card)
+        MODELS[variant] = model
+        log.info("hatching model %s loaded (%s%s)", name, model.backend, note)
+        weights.record(weights.ModelStatus(name, variant, card.get("sha256"), True, "", card=card))
+    return MODELS
+
+
+def attach_onnx(model: HatchModel, card: dict[str, Any]) -> str:
+    """Use the card's ONNX copy on ONNX Runtime when it is present and intact, else torch."""
+    spec = card.get("onnx") or {}
+    if os.environ.get("DHI_HATCH_BACKEND", "auto") == "torch" or not spec.get("file"):
+        return ""
+    path = weights.WEIGHTS_DIR / spec["file"]
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return "; onnxruntime is not installed, using torch"
+    if not path.exists() or weights.sha256_file(path) != spec.get("sha256"):
+        return f"; {path.name} is missing or does not match its model card, using torch"
+    try:
+        model.use_onnx(str(path), threads=THREADS)
+    except Exception as exc:  # noqa: BLE001 - fall back to torch rather than fail
+        return f"; ONNX Runtime could not load {path.name} ({exc}), using torch"
+    return ""
+
+
+def get_model(variant: str) -> HatchModel:
+    entry = MODELS.get(variant)
+    if isinstance(entry, HatchModel):
+        return entry
+    if entry is None:
+        shipped = sorted(v for v, m in MODELS.items() if isinstance(m, HatchModel))
+        raise BadInput(
+            f'hatching variant "{variant}" is not shipped with this daemon; available: {shipped}'
+        )
+    raise BadInput(f'hatching model "{variant}" is unavailable: {entry}')
+
+
+def parse_angle(args: dict[str, Any], name: str) -> float:
+    value = args.get(name)
+    if value is None:
+        raise BadInput(f'argument "{name}" is required: the light {name} in degrees')
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise BadInput(f'argument "{name}" must be a number of degrees, got {value!r}')
+    if not math.isfinite(value):
+        raise BadInput(f'argument "{name}" must be a finite number of degrees, got {value}')
+    return float(value)
+
+
+def parse_light(args: dict[str, Any]) -> tuple[float, float]:
+    from daemon.hatch.light import check_angles
+
+    az, el = parse_angle(args, "azimuth"), parse_angle(args, "elevation")
+    try:
+        return check_angles(az, el)
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
+
+
+def texture_from_buffers(job: Job) -> np.ndarray:
+    """The four tone buffers as a (4, H, W) uint8 set; all grey-able and the same size."""
+    missing = [n for n in TEXTURE_BUFFERS if n not in job.buffers]
+    if missing:
+        raise BadInput(
+            f"a texture sent as buffers needs all of {list(TEXTURE_BUFFERS)}; missing {missing}"
+        )
+    tones = [to_gray_on_white(np.asarray(image_buffer(job, n))) for n in TEXTURE_BUFFERS]
+    shapes = {t.shape for t in tones}
+    if len(shapes) != 1:
+        raise BadInput(f"texture buffers must all be the same size, got {sorted(shapes)}")
+    h, w = tones[0].shape
+    if min(h, w) < 16 or max(h, w) > MAX_TEXTURE_SIDE:
+        raise BadInput(f"texture buffers must be 16..{MAX_TEXTURE_SIDE} pixels a side, got {w}x{h}")
+    return np.stack(tones)
+
+
+def resolve_texture(job: Job) -> tuple[np.ndarray, str]:
+    from daemon.hatch import tam
+
+    sent = [n for n in TEXTURE_BUFFERS if n in job.buffers]
+    if sent and "texture" in job.args:
+        raise BadInput('give either a "texture" name or texture buffers, not both')
+    if sent:
+        return texture_from_buffers(job), "buffers"
+    names = list(tam.TEXTURE_SETS)
+    name = arg_str(job.args, "texture", names[0] if names else None, max_len=200)
+    if name not in tam.TEXTURE_SETS:
+        raise BadInput(f'unknown texture "{name}"; bundled texture sets: {names}')
+    try:
+        return np.asarray(tam.load_texture_set(name), np.uint8), name
+    except Exception as exc:  # noqa: BLE001 - a damaged bundled set is reported, not raised
+        raise BadInput(f'texture set "{name}" cannot be loaded: {exc}') from None
+
+
+def canvas_limit(job: Job) -> int:
+    limits = getattr(job.context, "limits", None)
+    server_max = getattr(limits, "max_pixels", MAX_CANVAS_PIXELS)
+    return min(server_max, MAX_CANVAS_PIXELS)
+
+
+@register(
+    "hatch", "complete a contour drawing with hatching and cast shadow for a light", isolate=True
+)
+def hatch(job: Job) -> Result:
+    t0 = time.perf_counter()
+    image = image_buffer(job, "image")
+    h, w = image.shape[:2]
+    limit = canvas_limit(job)
+    if h * w > limit:
+        raise TooLarge(
+            f"the canvas is {w}x{h} = {h * w} pixels, more than the hatching limit of "
+            f"{limit} pixels; scale the drawing down or hatch a selection"
+        )
+    az, el = parse_light(job.args)
+    variant = arg_str(job.args, "variant", "dm", choices=VARIANTS)
+    seed = arg_int(job.args, "seed", 0, 0, 2**31 - 1)
+    resolution = job.args.get("resolution")
+    if resolution is not None:
+        resolution = arg_int(job.args, "resolution", None, 32, 2048)
+    keep_lines = arg_bool(job.args, "keep_lines", False)
+    want_masks = arg_bool(job.args, "masks", False)
+    model = get_model(variant)
+    texture, tex_name = resolve_texture(job)
+    job.progress(0.05, "preparing the canvas")
+    from daemon.hatch.gnomon import render_gnomon
+
+    grey = to_gray_on_white(np.asarray(image))
+    try:
+        res = hatch_canvas(
+            model,
+            grey,
+            lambda size: render_gnomon(az, el, size=size),
+            texture,
+            seed=seed,
+            resolution=resolution,
+            keep_lines=keep_lines,
+            want_masks=want_masks,
+            progress=lambda f, stage: job.progress(0.1 + 0.85 * f, stage),
+        )
+    except HatchInputError as exc:
+        raise BadInput(str(exc)) from None
+    buffers: list[tuple[str, np.ndarray]] = [("layer", res.layer)]
+    for name in MASKS:
+        if name in res.masks:
+            buffers.append((f"mask_{name}", res.masks[name][:, :, None]))
+    job.progress(1.0, "done")
+    return Result(
+        {
+            "width": w,
+            "height": h,
+            "variant": variant,
+            "azimuth": az,
+            "elevation": el,
+            "texture": tex_name,
+            "seed": seed,
+            "backend": model.backend,
+            **res.info,
+            "ms": round(1000 * (time.perf_counter() - t0), 1),
+        },
+        buffers,
+    )
+
+
+load_models()

@@ -1,0 +1,1 @@
+"""The vectoriser (thesis §3.3): segment -> vertices -> edges -> strokes."""

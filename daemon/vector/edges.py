@@ -1,0 +1,448 @@
+"""Edges (thesis Eqs 3.5-3.9): the β-wide rectangle response and the feedback loop.
+
+η_β(u, v) (Eq. 3.5) is the mean of the edge mask over a rectangle of width β centred on the
+segment u→v. The rectangle's ends lie inside the vertex islands, where the segmenter says
+"vertex", not "edge"; so within an island's radius of u or v the vertex probability counts too.
+We integrate by the midpoint rule on a grid of 0.5 px along and ≈0.5 px across, with bilinear
+samples, so that η is a smooth function of the sub-pixel vertex positions.
+
+Naive inference (Eq. 3.6) keeps the pairs with η > τ. The feedback loop (Eqs 3.8, 3.9) keeps a
+threshold per pair, renders the graph with OpenCV at the drawing's pen width, and moves each
+threshold by ±λ by the sign of the residual I − Î (ink minus rendering). The thesis reads the
+residual "at u and at v"; a vertex lies on ink whatever the edges do, so we read it on the two
+halves of the pair's rectangle, leaving out the vertex discs: a drawn pair whose both halves
+are ink-free (max < -m) is a false positive and its threshold rises; an undrawn pair whose
+both halves are undrawn ink (min > m) is a false negative and its threshold falls.
+
+Three geometric rules make the pair test a graph test rather than a line detector, and both are
+applied identically on every path:
+* a pair whose segment passes within ρ = max(1.5, pen/2) px of a third vertex is not an edge
+  (it is the shortcut over a chain u-v-w);
+* a pair whose segment crosses paper (off both edge mask and ink) for more than
+  max(2, pen/2) px is not an edge: edges are straight runs on ink;
+* an accepted edge that a path of shorter accepted edges already follows (every vertex of
+  the path within pen/2 + 2 px of it) is a chord over a curve, and goes.
+
+Speed: all O(n²) pairs is the seed's baseline (``naive=True``). The default tests only the
+candidates from edge-mask connectivity (vertices touching one edge-mask component) together
+with the Delaunay neighbours; pairs with η ≤ ``eta_floor`` are dropped up front on both paths,
+since no threshold ever goes that low.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import Delaunay, QhullError, cKDTree
+
+STEP = 0.5  # integration step along and across the rectangle, px
+CHUNK_SAMPLES = 1 << 21  # bound the memory of one batch of rectangle samples
+
+
+@dataclass
+class EdgeParams:
+    beta: float = 1.8  # rectangle width β, px
+    tau: float = 0.35  # initial threshold τ
+    lam: float = 0.05  # threshold step λ
+    i_max: int = 10  # feedback iterations (0: naive inference, Eq. 3.6)
+    eta_floor: float = 0.1  # pairs at or below this response are never edges
+    tau_min: float = 0.1  # thresholds never fall below this (keeps eta_floor exact)
+    residual_margin: float = 0.3  # |mean residual| a half-rectangle needs to count
+    max_gap: float = 2.0  # px of paper a pair may cross (at least pen/2)
+    naive: bool = False  # test all O(n²) pairs instead of the pruned candidates
+
+
+@dataclass
+class EdgeResult:
+    edges: list[tuple[int, int]]
+    history: list[list[tuple[int, int]]] = field(default_factory=list)  # E^(0) .. E^(i_max)
+    iterations: int = 0  # updates actually run before the loop settled
+    candidates: int = 0  # pairs whose η was computed
+    eta: dict[tuple[int, int], float] = field(default_factory=dict)
+
+
+# ---- rectangle sampling ---------------------------------------------------------------------
+
+
+@dataclass
+class _Samples:
+    """Bilinear taps of every sample of a batch of rectangles."""
+
+    owner: np.ndarray  # (S,) pair index of each sample
+    idx: np.ndarray  # (S, 4) flat pixel indices
+    w: np.ndarray  # (S, 4) bilinear weights
+    along_u: np.ndarray  # (S,) distance from u along the segment, px
+    along_v: np.ndarray  # (S,) distance from v along the segment, px
+    count: np.ndarray  # (M,) samples per pair
+
+
+def _across_offsets(beta: float) -> np.ndarray:
+    n = max(1, round(beta / STEP))
+    return ((np.arange(n) + 0.5) / n - 0.5) * beta
+
+
+def _sample(points: np.ndarray, pairs: np.ndarray, beta: float, shape: tuple[int, int]) -> _Samples:
+    p, q = points[pairs[:, 0]].astype(np.float64), points[pairs[:, 1]].astype(np.float64)
+    d = q - p
+    length = np.hypot(d[:, 0], d[:, 1])
+    n_along = np.maximum(2, np.ceil(length / STEP).astype(np.int64))
+    offsets = _across_offsets(beta)
+    n_w = len(offsets)
+    owner_a = np.repeat(np.arange(len(pairs)), n_along)
+    first = np.concatenate([[0], np.cumsum(n_along)[:-1]])
+    k = np.arange(len(owner_a)) - first[owner_a]
+    t = (k + 0.5) / n_along[owner_a]
+    unit = d / np.maximum(length, 1e-9)[:, None]
+    normal = np.stack([-unit[:, 1], unit[:, 0]], axis=1)
+    centre = p[owner_a] + t[:, None] * d[owner_a]
+    # (along samples) x (across offsets), pair-major so each pair's samples are contiguous.
+    pts = centre[:, None, :] + offsets[None, :, None] * normal[owner_a][:, None, :]
+    pts = pts.reshape(-1, 2)
+    owner = np.repeat(owner_a, n_w)
+    along = np.repeat(t * length[owner_a], n_w)
+    h, w_ = shape
+    x = np.clip(pts[:, 0], 0, w_ - 1)
+    y = np.clip(pts[:, 1], 0, h - 1)
+    x0 = np.minimum(np.floor(x).astype(np.int64), w_ - 2) if w_ > 1 else np.zeros(len(x), np.int64)
+    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
+    fx, fy = x - x0, y - y0
+    x1 = np.minimum(x0 + 1, w_ - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    idx = np.stack([y0 * w_ + x0, y0 * w_ + x1, y1 * w_ + x0, y1 * w_ + x1], axis=1)
+    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
+    return _Samples(
+        owner,
+        idx,
+        wts.astype(np.float32),
+        along,
+        np.repeat(length, n_along * n_w) - along,
+        n_along * n_w,
+    )
+
+
+def _gather(s: _Samples, flat: np.ndarray) -> np.ndarray:
+    return np.einsum("sk,sk->s", flat[s.idx], s.w)
+
+
+def _mean_per_pair(s: _Samples, values: np.ndarray, m: int) -> np.ndarray:
+    return np.bincount(s.owner, weights=values, minlength=m) / np.maximum(s.count, 1)
+
+
+def edge_response(
+    p_edge: np.ndarray,
+    p_vertex: np.ndarray,
+    points: np.ndarray,
+    radii: np.ndarray,
+    pairs: np.ndarray,
+    beta: float = 1.8,
+    ink: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """η_β (Eq. 3.5) for each pair (M, 2) of ``points``, and its longest gap in px.
+
+    ``radii`` are the vertex islands' radii. The gap is the longest run of the segment whose
+    cross-section is off both the edge mask and the ink ``ink`` (mean below 0.5): a straight
+    pair test over paper, such as the chord of a curve, has one; a stroke does not.
+    """
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    eta = np.zeros(len(pairs), np.float64)
+    gap = np.zeros(len(pairs), np.float64)
+    if len(pairs) == 0:
+        return eta, gap
+    fe = np.ascontiguousarray(p_edge, dtype=np.float32).ravel()
+    fv = np.ascontiguousarray(p_vertex, dtype=np.float32).ravel()
+    fi = None if ink is None else np.ascontiguousarray(ink, dtype=np.float32).ravel()
+    n_w = len(_across_offsets(beta))
+    pts = np.asarray(points, np.float64)
+    lengths = np.hypot(*(pts[pairs[:, 1]] - pts[pairs[:, 0]]).T)
+    per_pair = (np.ceil(lengths / STEP) + 1) * n_w
+    bounds = np.concatenate([[0], np.cumsum(per_pair)])
+    start = 0
+    while start < len(pairs):
+        stop = int(np.searchsorted(bounds, bounds[start] + CHUNK_SAMPLES, side="right")) - 1
+        stop = max(stop, start + 1)
+        chunk = pairs[start:stop]
+        s = _sample(pts, chunk, beta, p_edge.shape)
+        val = _gather(s, fe)
+        near = (s.along_u < radii[chunk[s.owner, 0]]) | (s.along_v < radii[chunk[s.owner, 1]])
+        if near.any():
+            val = np.where(near, np.minimum(1.0, val + _gather(s, fv)), val)
+        eta[start:stop] = _mean_per_pair(s, val, len(chunk))
+        support = val if fi is None else np.maximum(val, _gather(s, fi))
+        gap[start:stop] = _longest_gap(s, support, n_w, lengths[start:stop])
+        start = stop
+    return eta, gap
+
+
+def _longest_gap(s: _Samples, support: np.ndarray, n_w: int, lengths: np.ndarray) -> np.ndarray:
+    """Per pair, the longest run of cross-sections with mean support below 0.5, in px."""
+    off = support.reshape(-1, n_w).mean(axis=1) < 0.5
+    owner = s.owner[::n_w]
+    pos = np.arange(len(off))
+    first = np.concatenate([[True], owner[1:] != owner[:-1]])
+    # Index of the last "on" slice (or the slice before a pair's first) up to each slice.
+    anchor = np.where(~off, pos, np.where(first, pos - 1, -(1 << 40)))
+    run = np.where(off, pos - np.maximum.accumulate(anchor), 0)
+    longest = np.zeros(len(lengths), np.int64)
+    np.maximum.at(longest, owner, run)
+    n_along = np.maximum(1, s.count // n_w)
+    return longest * lengths / n_along
+
+
+# ---- candidates -----------------------------------------------------------------------------
+
+
+def all_pairs(n: int) -> np.ndarray:
+    i, j = np.triu_indices(n, k=1)
+    return np.stack([i, j], axis=1).astype(np.int64)
+
+
+def candidate_pairs(
+    points: np.ndarray,
+    vertex_labels: np.ndarray,
+    p_edge: np.ndarray,
+    edge_threshold: float = 0.5,
+    reach: int = 2,
+) -> np.ndarray:
+    """Island pairs that may be edges: both touch one edge-mask component, or Delaunay
+    neighbours. ``vertex_labels`` is the island image (k + 1 on vertex k's island)."""
+    n = len(points)
+    if n < 2:
+        return np.zeros((0, 2), np.int64)
+    pairs: set[tuple[int, int]] = set()
+    edge_bin = (p_edge > edge_threshold) & (vertex_labels == 0)
+    comps, n_comp = ndimage.label(edge_bin, structure=np.ones((3, 3)))
+    if n_comp:
+        kernel = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+        grown = cv2.dilate(vertex_labels.astype(np.float32), kernel).astype(np.int64)
+        touch = (grown > 0) & (comps > 0)
+        links = np.unique(np.stack([grown[touch] - 1, comps[touch]], axis=1), axis=0)
+        order = np.argsort(links[:, 1], kind="stable")
+        links = links[order]
+        splits = np.flatnonzero(np.diff(links[:, 1])) + 1
+        for group in np.split(links[:, 0], splits):
+            g = np.unique(group)
+            for a in range(len(g)):
+                for b in range(a + 1, len(g)):
+                    pairs.add((int(g[a]), int(g[b])))
+    if n >= 3:
+        try:
+            tri = Delaunay(np.asarray(points, np.float64))
+            for simplex in tri.simplices:
+                a, b, c = sorted(int(v) for v in simplex)
+                pairs.update(((a, b), (a, c), (b, c)))
+        except QhullError:  # all vertices collinear: every pair is a neighbour pair
+            pairs.update(map(tuple, all_pairs(n).tolist()))
+    else:
+        pairs.add((0, 1))
+    return np.asarray(sorted(pairs), np.int64).reshape(-1, 2)
+
+
+def blocked_pairs(points: np.ndarray, pairs: np.ndarray, rho: float) -> np.ndarray:
+    """True where a third vertex lies within ``rho`` of the pair's segment (not near its ends)."""
+    out = np.zeros(len(pairs), bool)
+    if len(pairs) == 0 or len(points) < 3:
+        return out
+    pts = np.asarray(points, np.float64)
+    tree = cKDTree(pts)
+    p, q = pts[pairs[:, 0]], pts[pairs[:, 1]]
+    mid = (p + q) / 2
+    half = np.hypot(*(q - p).T) / 2
+    near = tree.query_ball_point(mid, half + rho)
+    for k, cand in enumerate(near):
+        cand = [c for c in cand if c != pairs[k, 0] and c != pairs[k, 1]]
+        if not cand:
+            continue
+        c = pts[cand]
+        d = q[k] - p[k]
+        ll = float(d @ d)
+        if ll < 1e-12:
+            continue
+        t = ((c - p[k]) @ d) / ll
+        foot = p[k] + np.clip(t, 0, 1)[:, None] * d
+        dist = np.hypot(*(c - foot).T)
+        out[k] = bool(np.any((dist < rho) & (t > 0) & (t < 1)))
+    return out
+
+
+def drop_shortcuts(
+    points: np.ndarray, edges: list[tuple[int, int]], corridor: float
+) -> list[tuple[int, int]]:
+    """Remove every edge that a path of shorter edges inside its corridor already covers.
+
+    A gently curved chain u-v-...-w leaves the chord u-w inside the ink, so the chord's
+    response is high too; the chord is the redundant one. Longest edges go first, so the
+    chain that explains them stays. (A triangle flatter than the corridor is lost, but such a
+    triangle is a blot of ink at that pen width anyway.)
+    """
+    if len(edges) < 2:
+        return edges
+    pts = np.asarray(points, np.float64)
+    adj: dict[int, set[int]] = {}
+    for a, b in edges:
+        adj.setdefault(a, set()).add(b)
+        adj.setdefault(b, set()).add(a)
+    by_length = sorted(edges, key=lambda e: -float(np.hypot(*(pts[e[0]] - pts[e[1]]))))
+    removed: set[tuple[int, int]] = set()
+    for a, b in by_length:
+        if len(adj[a]) < 2 or len(adj[b]) < 2:
+            continue
+        p, d = pts[a], pts[b] - pts[a]
+        ll = float(d @ d)
+        if ll < 1e-12:
+            continue
+
+        def inside(v: int, p: np.ndarray = p, d: np.ndarray = d, ll: float = ll) -> bool:
+            t = float((pts[v] - p) @ d) / ll
+            if not 0.0 < t < 1.0:
+                return False
+            return float(np.hypot(*(pts[v] - p - t * d))) < corridor
+
+        # Breadth-first search from a to b through vertices inside the corridor.
+        seen, frontier, found = {a}, [a], False
+        while frontier and not found:
+            nxt = []
+            for u in frontier:
+                for v in adj[u]:
+                    if (u, v) in ((a, b), (b, a)) or v in seen:
+                        continue
+                    if v == b:
+                        found = True
+                        break
+                    if inside(v):
+                        seen.add(v)
+                        nxt.append(v)
+                if found:
+                    break
+            frontier = nxt
+        if found:
+            removed.add((a, b))
+            adj[a].discard(b)
+            adj[b].discard(a)
+    return [e for e in edges if e not in removed]
+
+
+# ---- inference ------------------------------------------------------------------------------
+
+
+def render_graph(
+    points: np.ndarray, edges: list[tuple[int, int]], shape: tuple[int, int], pen_width: float
+) -> np.ndarray:
+    """Î: the graph drawn with OpenCV at the pen width (float32 H x W, 1 = ink)."""
+    img = np.zeros(shape, np.uint8)
+    thickness = max(1, int(round(pen_width - 1)))  # cv2 draws about thickness + 1 px wide
+    shift = 4  # sub-pixel end points
+    scale = 1 << shift
+    for a, b in edges:
+        pa = (int(round(points[a, 0] * scale)), int(round(points[a, 1] * scale)))
+        pb = (int(round(points[b, 0] * scale)), int(round(points[b, 1] * scale)))
+        cv2.line(img, pa, pb, 1, thickness, cv2.LINE_8, shift)
+    return img.astype(np.float32)
+
+
+def infer_edges(
+    p_edge: np.ndarray,
+    p_vertex: np.ndarray,
+    points: np.ndarray,
+    radii: np.ndarray,
+    vertex_labels: np.ndarray,
+    ink: np.ndarray,
+    pen_width: float,
+    params: EdgeParams | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    n_islands: int | None = None,
+    chain_links: set[tuple[int, int]] | None = None,
+) -> EdgeResult:
+    """E^(i_max) of Eqs 3.8-3.9 (or E(β, τ) of Eq. 3.6 when ``i_max`` is 0).
+
+    ``ink`` is I, the binarised input (1 = ink); ``progress(i, i_max)`` is called per update.
+    """
+    prm = params or EdgeParams()
+    n = len(points)
+    pts = np.asarray(points, np.float64)
+    shape = p_edge.shape
+    if n < 2:
+        return EdgeResult([], [[] for _ in range(prm.i_max + 1)])
+    n_isl = n if n_islands is None else n_islands
+    links = chain_links or set()
+    if prm.naive:
+        pairs = all_pairs(n)
+    else:
+        pairs = candidate_pairs(pts[:n_isl], vertex_labels, p_edge)
+        if links:
+            pairs = np.concatenate([pairs, np.asarray(sorted(links), np.int64)])
+    n_candidates = len(pairs)
+    rho = max(1.5, pen_width / 2)
+    corridor = pen_width / 2 + 2.0
+    # A chain vertex pairs only with its trace neighbours; those links follow the ink by
+    # construction, so the geometric rules are for island pairs only.
+    involves_chain = pairs.max(axis=1) >= n_isl
+    linked = np.array([(int(a), int(b)) in links for a, b in pairs[involves_chain]], bool)
+    chain_ok = np.zeros(len(pairs), bool)
+    chain_ok[np.flatnonzero(involves_chain)[linked]] = True
+    island_pair = ~involves_chain
+    island_pair[island_pair] = ~blocked_pairs(pts, pairs[island_pair], rho)
+    pairs = pairs[island_pair | chain_ok]
+    is_link = chain_ok[island_pair | chain_ok]
+    eta, gap = edge_response(p_edge, p_vertex, pts, radii, pairs, prm.beta, ink)
+    # Neither a low response nor a run over paper ever becomes an edge: drop them once, on
+    # both paths alike.
+    keep = (eta > prm.eta_floor) & (is_link | (gap <= max(prm.max_gap, pen_width / 2)))
+    pairs, eta = pairs[keep], eta[keep]
+    m = len(pairs)
+    tau = np.full(m, prm.tau)
+
+    # Residual halves: sample once, skipping the discs where neighbouring edges overlap.
+    s = _sample(pts, pairs, prm.beta, shape) if m else None
+    half_u = half_v = None
+    if s is not None:
+        excl = np.maximum(radii, pen_width / 2) + 1.0
+        ex_u, ex_v = excl[pairs[s.owner, 0]], excl[pairs[s.owner, 1]]
+        inner = (s.along_u > ex_u) & (s.along_v > ex_v)
+        short = np.bincount(s.owner, weights=inner, minlength=m) == 0
+        inner |= short[s.owner]  # a pair shorter than its discs: use all of it for both halves
+        half_u = inner & ((s.along_u <= s.along_v) | short[s.owner])
+        half_v = inner & ((s.along_v <= s.along_u) | short[s.owner])
+    ink_f = np.ascontiguousarray(ink, dtype=np.float32)
+
+    def select(accept: np.ndarray) -> list[tuple[int, int]]:
+        chosen = [(int(a), int(b)) for a, b in pairs[accept]]
+        return drop_shortcuts(pts, chosen, corridor)
+
+    current = select(eta > tau)
+    history = [current]
+    iterations = 0
+    for i in range(prm.i_max):
+        if progress is not None:
+            progress(i + 1, prm.i_max)
+        if m == 0:
+            history.append(current)
+            continue
+        residual = (ink_f - render_graph(pts, current, shape, pen_width)).ravel()
+        r = _gather(s, residual)
+        ru = np.bincount(s.owner, weights=r * half_u, minlength=m) / np.maximum(
+            np.bincount(s.owner, weights=half_u, minlength=m), 1
+        )
+        rv = np.bincount(s.owner, weights=r * half_v, minlength=m) / np.maximum(
+            np.bincount(s.owner, weights=half_v, minlength=m), 1
+        )
+        delta = np.where(
+            np.maximum(ru, rv) < -prm.residual_margin,
+            1.0,
+            np.where(np.minimum(ru, rv) > prm.residual_margin, -1.0, 0.0),
+        )
+        new_tau = np.maximum(prm.tau_min, tau + prm.lam * delta)
+        if np.array_equal(new_tau, tau):  # settled: nothing will change any more
+            history.extend([current] * (prm.i_max - i))
+            if progress is not None:
+                progress(prm.i_max, prm.i_max)
+            break
+        tau = new_tau
+        iterations += 1
+        current = select(eta > tau)
+        history.append(current)
+    eta_map = {(int(a), int(b)): float(e) for (a, b), e in zip(pairs, eta, strict=True)}
+    return EdgeResult(current, history, iterations, n_candidates, eta_map)

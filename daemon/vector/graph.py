@@ -1,0 +1,340 @@
+"""The vectoriser pipeline (thesis §3.3.2): image -> masks -> vertices -> edges -> strokes.
+
+``vectorise`` takes a decoded image (H x W x {1,3,4} uint8 or H x W), checks that it is a
+plausible line drawing, segments it (the U-Net of ``daemon.vector.segment`` when its weights
+are present, otherwise a classical skeleton labelling, and the result says which), places the
+vertices (Eq. 3.4) and the degree-2 chain vertices along curves, infers the edges with the
+feedback loop (Eqs 3.5-3.9) and covers them with the fewest strokes (Euler trails, shared with
+the plotter). ``vectorise_masks`` starts from given masks, e.g. the one-hot ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from skimage.morphology import skeletonize
+
+from daemon.plot.strokes import graph_to_strokes
+from daemon.vector.edges import EdgeParams, infer_edges
+from daemon.vector.vertices import Vertices, chain_vertices, find_vertices, island_radii
+
+MIN_SIDE = 8
+MAX_PIXELS = 4096 * 4096
+Progress = Callable[[float, str], None]
+
+
+class VectoriseError(ValueError):
+    """The input cannot be vectorised; the message says why and what to do."""
+
+
+@dataclass
+class VectorParams:
+    beta: float = 1.8  # rectangle width β of Eq. 3.5, px
+    tau: float = 0.35  # initial threshold τ (Eq. 3.6)
+    lam: float = 0.05  # threshold step λ (Eq. 3.9)
+    i_max: int = 10  # feedback iterations; 0 is naive inference
+    naive: bool = False  # test all vertex pairs (the seed's O(n²) baseline)
+    tolerance: float = 0.0  # stroke simplification tolerance, px (0: keep every vertex)
+    curve_tolerance: float = 0.8  # how far a chain may stray from the traced curve, px
+    pen_width: float | None = None  # None: estimate from the ink
+    vertex_threshold: float = 0.5
+    edge_threshold: float = 0.5
+
+    def edge_params(self) -> EdgeParams:
+        return EdgeParams(
+            beta=self.beta, tau=self.tau, lam=self.lam, i_max=self.i_max, naive=self.naive
+        )
+
+
+@dataclass
+class VectorGraph:
+    width: int
+    height: int
+    vertices: np.ndarray  # (N, 2) float32 (x, y), pixel-centre convention
+    edges: list[tuple[int, int]]
+    strokes: list[np.ndarray]
+    pen_width: float
+    segmenter: str  # "seg" (the U-Net), "classical", or "given" (masks passed in)
+    masks: np.ndarray  # (3, H, W) float32: background, edge, vertex probabilities
+    ink: np.ndarray  # H x W bool: the binarised input I
+    history: list[list[tuple[int, int]]] = field(default_factory=list)
+    iterations: int = 0
+    candidates: int = 0
+    warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """The documented JSON schema (docs/vectorise.md), nothing more."""
+        return {
+            "width": self.width,
+            "height": self.height,
+            "vertices": [[round(float(x), 3), round(float(y), 3)] for x, y in self.vertices],
+            "edges": [[int(a), int(b)] for a, b in self.edges],
+            "strokes": [[[round(float(x), 3), round(float(y), 3)] for x, y in s] for s in self.strokes],
+        }
+
+
+# ---- input checks ---------------------------------------------------------------------------
+
+
+def to_gray(arr: np.ndarray, invert: bool = False) -> np.ndarray:
+    """H x W uint8 with dark ink on white paper (alpha composited on white)."""
+    from daemon.imageio import to_gray_on_white
+
+    a = np.asarray(arr)
+    if a.dtype != np.uint8:
+        raise VectoriseError(f"the image must be 8-bit (uint8), got {a.dtype}")
+    if a.ndim == 3 and a.shape[2] not in (1, 3, 4):
+        raise VectoriseError(f"the image must have 1, 3 or 4 channels, got {a.shape[2]}")
+    if a.ndim not in (2, 3):
+        raise VectoriseError(f"the image must be H x W or H x W x C, got shape {a.shape}")
+    gray = to_gray_on_white(a)
+    return 255 - gray if invert else gray
+
+
+def binarise(gray: np.ndarray) -> np.ndarray:
+    """I: ink pixels (True), by Otsu's threshold between ink and paper."""
+    t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return gray <= min(t, 250)
+
+
+def check_drawing(gray: np.ndarray, ink: np.ndarray | None = None) -> list[str]:
+    """Raise VectoriseError for what cannot be a line drawing; return warnings otherwise."""
+    h, w = gray.shape
+    if min(h, w) < MIN_SIDE:
+        raise VectoriseError(
+            f"the image is {w}x{h} px; vectorising needs at least {MIN_SIDE}x{MIN_SIDE} px"
+        )
+    if h * w > MAX_PIXELS:
+        raise VectoriseError(
+            f"the image is {w}x{h} px, above the vectoriser's limit of {MAX_PIXELS} pixels "
+            f"(4096x4096); scale it down first"
+        )
+    lo, hi = int(gray.min()), int(gray.max())
+    if hi - lo < 32:
+        if hi < 128:
+            raise VectoriseError(
+                "the image is all dark with no paper showing; if it is light ink on a dark "
+                "page, pass --invert (daemon: invert=true)"
+            )
+        raise VectoriseError("the page is blank: there is no ink darker than the paper")
+    ink = binarise(gray) if ink is None else ink
+    fraction = float(ink.mean())
+    if fraction > 0.6:
+        raise VectoriseError(
+            f"ink covers {fraction:.0%} of the image, so the paper is probably dark; "
+            "if it is light ink on a dark page, pass --invert (daemon: invert=true)"
+        )
+    warnings = []
+    if fraction > 0.3:
+        warnings.append(
+            f"ink covers {fraction:.0%} of the image: this looks like a photo or filled "
+            "artwork rather than a line drawing, so the graph will be poor"
+        )
+    return warnings
+
+
+def estimate_pen_width(ink: np.ndarray) -> float:
+    """The ink's stroke width in px: its area over its centreline's length.
+
+    The centreline is the skeleton; its length counts each 4-neighbour link as 1 px and each
+    diagonal link not already bridged by two 4-links as √2 px.
+    """
+    if not ink.any():
+        return 1.0
+    sk = skeletonize(ink)
+    if not sk.any():
+        return 1.0
+    s = sk.astype(np.int32)
+    right = s[:, :-1] & s[:, 1:]
+    down = s[:-1, :] & s[1:, :]
+    diag = (s[:-1, :-1] & s[1:, 1:] & ~(s[:-1, 1:] | s[1:, :-1]) & 1).sum() + (
+        s[:-1, 1:] & s[1:, :-1] & ~(s[:-1, :-1] | s[1:, 1:]) & 1
+    ).sum()
+    length = float(right.sum() + down.sum()) + np.sqrt(2.0) * float(diag) + 1.0
+    return float(max(1.0, ink.sum() / length))
+
+
+# ---- masks ----------------------------------------------------------------------------------
+
+
+def masks_from_labels(labels: np.ndarray) -> np.ndarray:
+    """One-hot (3, H, W) float32 of a label image (0 background, 1 edge, 2 vertex)."""
+    lab = np.asarray(labels)
+    return np.stack([(lab == k).astype(np.float32) for k in range(3)])
+
+
+def classical_masks(ink: np.ndarray, pen_width: float) -> np.ndarray:
+    """Masks without a network: vertex discs at the skeleton's ends and junctions.
+
+    The fallback when the segmentation weights are missing; it inherits the skeleton's
+    spurs and split junctions, which is what the U-Net is there to avoid.
+    """
+    s = skeletonize(ink).astype(np.uint8)
+    neighbours = cv2.filter2D(s, -1, np.ones((3, 3), np.float32), borderType=cv2.BORDER_CONSTANT)
+    neighbours = neighbours.astype(np.int32) - s
+    key = (s > 0) & ((neighbours == 1) | (neighbours >= 3))
+    radius = max(2, int(round(pen_width / 2 + 1)))
+    vertex = cv2.dilate(
+        key.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+    ).astype(bool) & cv2.dilate(ink.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    edge = ink & ~vertex
+    return np.stack([~(edge | vertex), edge, vertex]).astype(np.float32)
+
+
+def _segment(gray: np.ndarray, ink: np.ndarray, pen_width: float, segmenter: Any) -> tuple[np.ndarray, str]:
+    if segmenter == "classical":
+        return classical_masks(ink, pen_width), "classical"
+    if segmenter == "auto":
+        segmenter = default_segmenter()
+    if segmenter is None:
+        return classical_masks(ink, pen_width), "classical"
+    probs = np.asarray(segmenter.predict(gray), dtype=np.float32)
+    if probs.shape != (3, *gray.shape):
+        raise RuntimeError(f"segmenter returned shape {probs.shape}, expected {(3, *gray.shape)}")
+    return probs, getattr(segmenter, "name", "seg")
+
+
+_DEFAULT: list[Any] = []
+
+
+def default_segmenter() -> Any:
+    """The shipped U-Net (loaded once), or None when its weights are absent or unreadable."""
+    if not _DEFAULT:
+        try:
+            from daemon.vector.segment import load_default
+        except ImportError:
+            _DEFAULT.append(None)
+        else:
+            _DEFAULT.append(load_default())
+    return _DEFAULT[0]
+
+
+# ---- the pipeline ---------------------------------------------------------------------------
+
+
+def _noop(fraction: float, stage: str) -> None:
+    pass
+
+
+def vectorise_masks(
+    gray: np.ndarray,
+    probs: np.ndarray,
+    params: VectorParams | None = None,
+    progress: Progress | None = None,
+    segmenter_name: str = "given",
+    ink: np.ndarray | None = None,
+    warnings: list[str] | None = None,
+) -> VectorGraph:
+    """Masks (3, H, W) -> graph -> strokes, for a grey drawing (dark ink on white)."""
+    prm = params or VectorParams()
+    say = progress or _noop
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    ink = binarise(gray) if ink is None else ink
+    pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
+    p_edge, p_vertex = probs[1], probs[2]
+
+    say(0.3, "vertices")
+    verts = find_vertices(p_vertex, prm.vertex_threshold)
+    chain = chain_vertices(
+        p_edge, verts, prm.curve_tolerance, prm.edge_threshold, pen_width=pen
+    )
+    points = np.concatenate([verts.points, chain.points]).astype(np.float32)
+    radii = np.concatenate([island_radii(verts), np.zeros(len(chain.points))])
+    timings["vertices"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    say(0.4, f"edges 0/{prm.i_max}")
+
+    def edge_progress(i: int, n: int) -> None:
+        say(0.4 + 0.5 * i / max(n, 1), f"edges {i}/{n}")
+
+    er = infer_edges(
+        p_edge,
+        p_vertex,
+        points,
+        radii,
+        verts.labels,
+        ink,
+        pen,
+        prm.edge_params(),
+        edge_progress,
+        n_islands=len(verts),
+        chain_links=chain.links,
+    )
+    timings["edges"] = time.perf_counter() - t1
+    # Chain vertices that no edge kept are not part of the drawing (islands stay: dots).
+    used = np.zeros(len(points), bool)
+    used[: len(verts)] = True
+    for a, b in er.edges:
+        used[a] = used[b] = True
+    if not used.all():
+        new_index = np.cumsum(used) - 1
+        points = points[used]
+        er.edges = [(int(new_index[a]), int(new_index[b])) for a, b in er.edges]
+        er.history = [[(int(new_index[a]), int(new_index[b])) for a, b in h if used[a] and used[b]] for h in er.history]
+
+    t2 = time.perf_counter()
+    say(0.95, "strokes")
+    strokes = graph_to_strokes(points, er.edges) if er.edges else []
+    if prm.tolerance > 0:
+        from daemon.vector.outputs import simplify
+
+        strokes = [simplify(s, prm.tolerance) for s in strokes]
+    timings["strokes"] = time.perf_counter() - t2
+    h, w = gray.shape
+    return VectorGraph(
+        width=w,
+        height=h,
+        vertices=points,
+        edges=er.edges,
+        strokes=[np.asarray(s, np.float32) for s in strokes],
+        pen_width=pen,
+        segmenter=segmenter_name,
+        masks=probs,
+        ink=ink,
+        history=er.history,
+        iterations=er.iterations,
+        candidates=er.candidates,
+        warnings=list(warnings or []),
+        timings=timings,
+    )
+
+
+def vectorise(
+    image: np.ndarray,
+    params: VectorParams | None = None,
+    segmenter: Any = "auto",
+    invert: bool = False,
+    progress: Progress | None = None,
+) -> VectorGraph:
+    """Decoded image -> VectorGraph; raises VectoriseError for input that is no drawing.
+
+    ``segmenter``: "auto" (the shipped U-Net if present, else classical), "classical",
+    None (classical), or an object with ``predict(gray) -> (3, H, W)``.
+    """
+    prm = params or VectorParams()
+    say = progress or _noop
+    t0 = time.perf_counter()
+    gray = to_gray(image, invert)
+    h, w = gray.shape
+    if min(h, w) < MIN_SIDE or h * w > MAX_PIXELS:
+        check_drawing(gray)  # raises with the size message before any work
+    ink = binarise(gray)
+    warnings = check_drawing(gray, ink)
+    pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
+    say(0.05, "segmenting")
+    probs, name = _segment(gray, ink, pen, segmenter)
+    t_seg = time.perf_counter() - t0
+    g = vectorise_masks(
+        gray, probs, VectorParams(**{**prm.__dict__, "pen_width": pen}), say, name, ink, warnings
+    )
+    g.timings = {"segmenting": t_seg, **g.timings, "total": time.perf_counter() - t0}
+    say(1.0, "done")
+    return g

@@ -1,0 +1,585 @@
+"""DHI protocol v1 client for the GIMP plug-in: standard library only, pyzmq if present.
+
+The daemon's own client (daemon/client.py) needs numpy and pyzmq; GIMP's Python on
+Windows and macOS has neither. This one speaks the same protocol (daemon/PROTOCOL.md)
+over either transport:
+
+- `PyzmqTransport` when `import zmq` works (Linux distributions usually have it);
+- `ZmtpTransport`, the pure-Python ZMTP 3.1 DEALER in zmtp.py, otherwise.
+
+Buffers are `Buffer(name, dtype, shape, data: bytes)`; no numpy. Every wait is bounded:
+`connect_timeout` for the first answer, `timeout` for a whole job, and `liveness` for
+silence from a daemon that was answering (its heartbeats stop when it dies).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import time
+import uuid
+from collections import defaultdict, deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+try:  # a module inside the package (tests) or a file next to dhi.py (inside GIMP)
+    from . import zmtp
+except ImportError:  # pragma: no cover - exercised inside GIMP
+    import zmtp  # type: ignore[no-redef]
+
+PROTOCOL = 1
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
+ITEMSIZE = {"uint8": 1, "float32": 4}
+
+
+# ---- errors: each says what to do ---------------------------------------------------------
+
+
+class DaemonError(Exception):
+    """The daemon answered with an error (code from PROTOCOL.md) or the exchange failed."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+def serve_command(endpoint: str) -> str:
+    return f"dhi serve --bind {endpoint}"
+
+
+class DaemonUnavailable(DaemonError):
+    def __init__(self, endpoint: str, waited: float, why: str = "") -> None:
+        detail = f" ({why})" if why else ""
+        super().__init__(
+            "unavailable",
+            f"No DHI daemon answered at {endpoint} within {waited:g} s{detail}. "
+            f"Start it in a terminal with:\n\n    {serve_command(endpoint)}\n\n"
+            "then run this filter again.",
+        )
+        self.endpoint = endpoint
+
+
+class DaemonLost(DaemonError):
+    def __init__(self, endpoint: str, why: str) -> None:
+        super().__init__(
+            "lost",
+            f"The DHI daemon at {endpoint} went away mid-job ({why}); it may have been "
+            f"stopped or restarted. Check it with `dhi ping --endpoint {endpoint}` "
+            f"(start it with `{serve_command(endpoint)}`) and run this filter again.",
+        )
+        self.endpoint = endpoint
+
+
+class ReplyTimeout(DaemonError):
+    def __init__(self, op: str, waited: float) -> None:
+        super().__init__(
+            "timeout",
+            f'The DHI daemon did not finish "{op}" within {waited:g} s. It may be overloaded: '
+            "try a smaller selection, or raise the timeout in the filter's dialog.",
+        )
+
+
+# ---- messages -----------------------------------------------------------------------------
+
+
+@dataclass
+class Buffer:
+    name: str
+    dtype: str  # "uint8" or "float32"
+    shape: tuple[int, int, int]  # H, W, C
+    data: bytes
+
+    def __post_init__(self) -> None:
+        if self.dtype not in ITEMSIZE:
+            raise ValueError(f"buffer {self.name!r}: dtype must be uint8 or float32")
+        if len(self.shape) != 3 or min(self.shape) < 1:
+            raise ValueError(f"buffer {self.name!r}: shape must be [H, W, C], got {self.shape}")
+        want = math.prod(self.shape) * ITEMSIZE[self.dtype]
+        if len(self.data) != want:
+            raise ValueError(
+                f"buffer {self.name!r}: shape {list(self.shape)} {self.dtype} needs {want} "
+                f"bytes, got {len(self.data)}"
+            )
+
+    @property
+    def height(self) -> int:
+        return self.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.shape[1]
+
+    @property
+    def channels(self) -> int:
+        return self.shape[2]
+
+    def spec(self) -> dict[str, Any]:
+        return {"name": self.name, "dtype": self.dtype, "shape": list(self.shape)}
+
+
+@dataclass
+class Progress:
+    fraction: float
+    stage: str
+
+
+@dataclass
+class Reply:
+    id: str
+    result: dict[str, Any]
+    buffers: dict[str, Buffer] = field(default_factory=dict)
+
+
+def build_request(rid: str, op: str, args: dict[str, Any], buffers: Sequence[Buffer]) -> list:
+    header = {
+        "dhi": PROTOCOL,
+        "id": rid,
+        "op": op,
+        "args": args,
+        "buffers": [b.spec() for b in buffers],
+    }
+    frame0 = json.dumps(header, allow_nan=False, separators=(",", ":")).encode("utf-8")
+    return [frame0, *(b.data for b in buffers)]
+
+
+def parse_reply(frames: list[bytes]) -> tuple[dict[str, Any], dict[str, Buffer]]:
+    try:
+        header = json.loads(bytes(frames[0]).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise DaemonError(
+            "bad_reply", f"the daemon sent a reply that is not JSON ({exc})"
+        ) from None
+    if not isinstance(header, dict):
+        raise DaemonError("bad_reply", "the daemon sent a reply that is not a JSON object")
+    specs = header.get("buffers") or []
+    if len(specs) != len(frames) - 1:
+        raise DaemonError(
+            "bad_reply", f"the reply declares {len(specs)} buffers but carries {len(frames) - 1}"
+        )
+    buffers: dict[str, Buffer] = {}
+    for spec, raw in zip(specs, frames[1:], strict=True):
+        try:
+            buf = Buffer(str(spec["name"]), spec["dtype"], tuple(spec["shape"]), bytes(raw))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DaemonError("bad_reply", f"a reply buffer is malformed: {exc}") from None
+        buffers[buf.name] = buf
+    return header, buffers
+
+
+# ---- transports ---------------------------------------------------------------------------
+
+
+class ZmtpTransport:
+    name = "zmtp"
+
+    def __init__(self, endpoint: str, connect_timeout: float) -> None:
+        self._sock = zmtp.ZmtpDealer(endpoint, timeout=connect_timeout)
+
+    def send(self, frames: list[bytes]) -> None:
+        self._sock.send(frames)
+
+    def recv(self, timeout: float) -> list[bytes] | None:
+        return self._sock.recv(timeout)
+
+    def silent_for(self) -> float:
+        return time.monotonic() - self._sock.last_heard
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class PyzmqTransport:
+    """libzmq's DEALER; a socket monitor turns a dropped connection into ConnectionLost."""
+
+    name = "pyzmq"
+
+    def __init__(self, endpoint: str, connect_timeout: float) -> None:
+        import zmq
+
+        self._zmq = zmq
+        self._ctx = zmq.Context.instance()
+        sock = self._ctx.socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.IMMEDIATE, 1)  # don't queue requests for a daemon that isn't there
+        sock.setsockopt(zmq.HEARTBEAT_IVL, 2000)
+        sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 6000)
+        self._monitor = sock.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        sock.connect(endpoint)
+        self._sock = sock
+        self._endpoint = endpoint
+        self._connect_timeout = connect_timeout
+        self._connected = False
+        self._lost = ""
+        self._last = time.monotonic()
+
+    def _check_monitor(self) -> None:
+        from zmq.utils.monitor import recv_monitor_message
+
+        zmq = self._zmq
+        while self._monitor.poll(0):
+            event = recv_monitor_message(self._monitor)["event"]
+            if event == zmq.EVENT_CONNECTED:
+                self._connected = True
+            elif event == zmq.EVENT_DISCONNECTED and self._connected:
+                self._lost = "the connection closed"
+        if self._lost:
+            raise zmtp.ConnectionLost(self._lost)
+
+    def send(self, frames: list[bytes]) -> None:
+        zmq = self._zmq
+        deadline = time.monotonic() + self._connect_timeout
+        while True:  # with IMMEDIATE, a send waits until a connection exists
+            self._check_monitor()
+            try:
+                self._sock.send_multipart(frames, flags=zmq.NOBLOCK, copy=False)
+                return
+            except zmq.Again:
+                if time.monotonic() > deadline:
+                    raise ConnectionRefusedError("nothing is listening there") from None
+                time.sleep(0.01)
+
+    def recv(self, timeout: float) -> list[bytes] | None:
+        deadline = time.monotonic() + timeout
+        while True:
+            self._check_monitor()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            if self._sock.poll(int(min(left, 0.25) * 1000) + 1):
+                self._last = time.monotonic()
+                return self._sock.recv_multipart()
+
+    def silent_for(self) -> float:
+        return 0.0  # libzmq's own heartbeat (HEARTBEAT_TIMEOUT) finds a dead daemon
+
+    def close(self) -> None:
+        self._sock.close(linger=0)
+        self._monitor.close(linger=0)
+
+
+def pyzmq_available() -> bool:
+    try:
+        import zmq  # noqa: F401
+    except Exception:  # noqa: BLE001 - any import failure means "use ZMTP"
+        return False
+    return True
+
+
+def make_transport(kind: str, endpoint: str, connect_timeout: float):
+    if kind == "auto":
+        kind = "pyzmq" if pyzmq_available() else "zmtp"
+    if kind == "pyzmq":
+        return PyzmqTransport(endpoint, connect_timeout)
+    if kind == "zmtp":
+        return ZmtpTransport(endpoint, connect_timeout)
+    raise ValueError(f"transport must be auto, pyzmq or zmtp, not {kind!r}")
+
+
+# ---- the client ---------------------------------------------------------------------------
+
+
+class Client:
+    """One connection to the daemon. Not thread-safe: one caller at a time."""
+
+    def __init__(
+        self,
+        endpoint: str = DEFAULT_ENDPOINT,
+        transport: str = "auto",
+        connect_timeout: float = 5.0,
+        timeout: float = 300.0,
+        liveness: float = 12.0,
+    ) -> None:
+        zmtp.parse_endpoint(endpoint)  # a malformed endpoint fails here, clearly
+        self.endpoint = endpoint
+        self.transport_kind = transport
+        self.connect_timeout = connect_timeout
+        self.timeout = timeout
+        self.liveness = liveness
+        self._t: Any = None
+        self._inbox: dict[str, deque[list[bytes]]] = defaultdict(deque)
+        self.server: dict[str, Any] = {}  # the daemon's ping answer
+        self._ops: set[str] | None = None
+        self.limits: dict[str, Any] = {}
+
+    @property
+    def transport(self) -> str:
+        return self._t.name if self._t is not None else self.transport_kind
+
+    # ---- connection ---------------------------------------------------------------------
+
+    def connect(self) -> dict[str, Any]:
+        """Connect and ping; DaemonUnavailable (naming `dhi serve`) if nothing answers."""
+        if self._t is not None:
+            return self.server
+        t0 = time.monotonic()
+        try:
+            self._t = make_transport(self.transport_kind, self.endpoint, self.connect_timeout)
+        except (OSError, zmtp.HandshakeError) as exc:
+            raise DaemonUnavailable(self.endpoint, self.connect_timeout, _why(exc)) from None
+        try:
+            left = max(0.5, self.connect_timeout - (time.monotonic() - t0))
+            self.server = self._call_once("ping", {}, (), left, None, connecting=True).result
+        except DaemonError:
+            self.close()
+            raise
+        if self.server.get("protocol") != PROTOCOL:
+            self.close()
+            raise DaemonError(
+                "protocol",
+                f"the daemon at {self.endpoint} speaks protocol {self.server.get('protocol')}, "
+                f"this plug-in speaks {PROTOCOL}; reinstall the plug-in with "
+                "`dhi install-gimp-plugin` from the same DHI checkout as the daemon",
+            )
+        return self.server
+
+    def close(self) -> None:
+        if self._t is not None:
+            try:
+                self._t.close()
+            finally:
+                self._t = None
+        self._inbox.clear()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- requests -----------------------------------------------------------------------
+
+    def send(
+        self, op: str, args: dict[str, Any] | None = None, buffers: Sequence[Buffer] = ()
+    ) -> str:
+        """Send a request and return its id; `wait(rid)` collects the reply."""
+        if self._t is None:
+            self.connect()
+        rid = uuid.uuid4().hex
+        frames = build_request(rid, op, dict(args or {}), buffers)
+        try:
+            self._t.send(frames)
+        except (OSError, zmtp.ConnectionLost) as exc:
+            self.close()
+            raise DaemonLost(self.endpoint, _why(exc)) from None
+        return rid
+
+    def wait(
+        self,
+        rid: str,
+        op: str,
+        timeout: float | None = None,
+        on_progress: Callable[[Progress], None] | None = None,
+        connecting: bool = False,
+    ) -> Reply:
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        while True:
+            frames = self._next(rid, deadline, op, timeout, connecting)
+            header, buffers = parse_reply(frames)
+            event = header.get("event")
+            if event == "progress":
+                if on_progress is not None:
+                    on_progress(
+                        Progress(float(header.get("fraction", 0.0)), str(header.get("stage", "")))
+                    )
+                continue
+            self._inbox.pop(rid, None)
+            if event == "error":
+                err = header.get("error") or {}
+                raise DaemonError(str(err.get("code", "internal")), str(err.get("message", "")))
+            if event != "result":
+                raise DaemonError("bad_reply", f"unexpected event {event!r} from the daemon")
+            return Reply(rid, header.get("result") or {}, buffers)
+
+    def _next(
+        self, rid: str, deadline: float, op: str, timeout: float, connecting: bool
+    ) -> list[bytes]:
+        if self._inbox[rid]:
+            return self._inbox[rid].popleft()
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._inbox.pop(rid, None)
+                if connecting:
+                    self.close()
+                    raise DaemonUnavailable(self.endpoint, timeout, "no answer to ping")
+                # Don't leave the daemon working for nobody: cancel, best effort.
+                with contextlib.suppress(OSError, zmtp.ConnectionLost):
+                    self._t.send(build_request(uuid.uuid4().hex, "cancel", {"target": rid}, ()))
+                raise ReplyTimeout(op, timeout)
+            try:
+                frames = self._t.recv(min(left, 1.0))
+            except zmtp.ConnectionLost as exc:
+                self.close()
+                if connecting:
+                    raise DaemonUnavailable(self.endpoint, timeout, _why(exc)) from None
+                raise DaemonLost(self.endpoint, _why(exc)) from None
+            if frames is None:
+                if self._t.silent_for() > self.liveness:
+                    self.close()
+                    raise DaemonLost(
+                        self.endpoint, f"no heartbeat for {self.liveness:g} s"
+                    ) from None
+                continue
+            try:
+                got = json.loads(bytes(frames[0])).get("id")
+            except (ValueError, AttributeError):
+                got = None
+            if got == rid:
+                return frames
+            if got is not None:
+                self._inbox[got].append(frames)
+
+    def _call_once(
+        self,
+        op: str,
+        args: dict[str, Any],
+        buffers: Sequence[Buffer],
+        timeout: float | None,
+        on_progress: Callable[[Progress], None] | None,
+        connecting: bool = False,
+    ) -> Reply:
+        rid = uuid.uuid4().hex
+        try:
+            self._t.send(build_request(rid, op, args, buffers))
+        except (OSError, zmtp.ConnectionLost) as exc:
+            self.close()
+            if connecting:
+                raise DaemonUnavailable(self.endpoint, self.connect_timeout, _why(exc)) from None
+            raise DaemonLost(self.endpoint, _why(exc)) from None
+        return self.wait(rid, op, timeout, on_progress, connecting)
+
+    def call(
+        self,
+        op: str,
+        args: dict[str, Any] | None = None,
+        buffers: Sequence[Buffer] = (),
+        timeout: float | None = None,
+        on_progress: Callable[[Progress], None] | None = None,
+    ) -> Reply:
+        """Run one operation to its end; progress events go to `on_progress`."""
+        self.connect()
+        return self._call_once(op, dict(args or {}), buffers, timeout, on_progress)
+
+    # ---- conveniences -------------------------------------------------------------------
+
+    def operations(self) -> set[str]:
+        """Names of the daemon's operations (asked once per connection)."""
+        if self._ops is None:
+            info = self.call("info", timeout=self.connect_timeout).result
+            self._ops = {o["name"] for o in info.get("operations", [])}
+            self.limits = info.get("limits", {})
+        return self._ops
+
+    def has(self, op: str) -> bool:
+        return op in self.operations()
+
+    def max_pixels(self, default: int = 64 * 1024 * 1024) -> int:
+        self.operations()
+        return int(self.limits.get("max_pixels", default))
+
+
+def _why(exc: BaseException) -> str:
+    if isinstance(exc, ConnectionRefusedError):
+        return "connection refused: nothing is listening there"
+    if isinstance(exc, TimeoutError):
+        return "the connection attempt timed out"
+    return str(exc) or type(exc).__name__
+
+
+# ---- finding the daemon: the config that `dhi install-gimp-plugin` writes --------------------
+
+CONFIG_NAME = "dhi-config.json"
+
+
+def load_config(folder: str) -> dict[str, Any]:
+    """The installer's config next to the plug-in; {} when absent or unreadable."""
+    import os
+
+    path = os.path.join(folder, CONFIG_NAME)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def resolve_endpoint(argument: str, config: dict[str, Any]) -> str:
+    """The filter's argument, else $DHI_ENDPOINT, else the installer's config, else the default."""
+    import os
+
+    for candidate in (argument, os.environ.get("DHI_ENDPOINT", ""), config.get("endpoint", "")):
+        if isinstance(candidate, str) and candidate.strip():
+            return candidate.strip()
+    return DEFAULT_ENDPOINT
+
+
+def daemon_command(config: dict[str, Any], endpoint: str) -> list[str] | None:
+    """How to start the configured install's daemon, or None if no usable install is named."""
+    import os
+
+    exe = config.get("dhi_executable", "")
+    if isinstance(exe, str) and exe and os.path.isfile(exe) and os.access(exe, os.X_OK):
+        return [exe, "serve", "--bind", endpoint]
+    return None
+
+
+def start_daemon(
+    config: dict[str, Any],
+    endpoint: str,
+    log_path: str,
+    wait: float = 60.0,
+    on_wait: Callable[[float], None] | None = None,
+) -> dict[str, Any]:
+    """Start the configured daemon detached (it outlives GIMP) and wait until it answers.
+
+    Returns its ping answer plus its "pid"; raises DaemonUnavailable with the log's tail if it does not
+    come up within `wait` seconds (loading the models takes a few).
+    """
+    import os
+    import subprocess
+
+    cmd = daemon_command(config, endpoint)
+    if cmd is None:
+        raise DaemonUnavailable(endpoint, 0, "no DHI install is configured to start")
+    os.makedirs(os.path.dirname(log_path) or ".", exist_ok=True)
+    log = open(log_path, "ab")  # noqa: SIM115 - handed to the child
+    kwargs: dict[str, Any] = {}
+    if os.name == "nt":
+        kwargs["creationflags"] = 0x00000008 | 0x00000200  # DETACHED_PROCESS | NEW_GROUP
+    else:
+        kwargs["start_new_session"] = True  # not killed with the plug-in or GIMP
+    proc = subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        cwd=config.get("install_dir") or None,
+        **kwargs,
+    )
+    log.close()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < wait:
+        if proc.poll() is not None:
+            break
+        if on_wait is not None:
+            on_wait(time.monotonic() - t0)
+        try:
+            with Client(endpoint, transport="zmtp", connect_timeout=1.0) as probe:
+                return {**probe.connect(), "pid": proc.pid}
+        except DaemonError:
+            time.sleep(0.5)
+    tail = ""
+    try:
+        with open(log_path, "rb") as fh:
+            tail = fh.read()[-600:].decode("utf-8", "replace").strip()
+    except OSError:
+        pass
+    why = (
+        f"it exited with code {proc.returncode}" if proc.poll() is not None else "it did not answer"
+    )
+    raise DaemonUnavailable(endpoint, wait, f"started `{' '.join(cmd)}` but {why}; log: {tail}")

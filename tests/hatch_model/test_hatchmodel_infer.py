@@ -1,0 +1,122 @@
+"""Canvas preparation, tiling and mapping back (daemon/hatch/infer.py) with real networks."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from daemon.hatch.gnomon import render_gnomon
+from daemon.hatch.infer import (
+    Framing,
+    HatchInputError,
+    HatchModel,
+    blend_window,
+    frame_for,
+    hatch_canvas,
+    infer_working,
+    ink_bbox,
+    ink_of,
+    tile_starts,
+)
+from daemon.models.hatch_nets import HatchNetConfig, build_generator
+
+
+def local_model(size: int = 64) -> HatchModel:
+    """A real (untrained) generator with a small receptive field, so that tiling must
+    reproduce the one-pass result wherever the blend gives a tile its full weight."""
+    torch.manual_seed(0)
+    cfg = HatchNetConfig(variant="dm", ngf=8, depth=2, n_dropout=0)
+    return HatchModel(build_generator(cfg), cfg, {"input_size": size, "net": cfg.as_dict()})
+
+
+def drawing(h: int, w: int) -> np.ndarray:
+    grey = np.full((h, w), 255, np.uint8)
+    cv2.circle(grey, (w // 2, h // 2), max(3, min(h, w) // 4), 0, 2)
+    return grey
+
+
+TEX = np.random.default_rng(0).integers(0, 256, (4, 96, 96)).astype(np.uint8)
+
+
+def hint(size: int) -> np.ndarray:
+    return render_gnomon(135.0, 40.0, size=size)
+
+
+@pytest.mark.parametrize("shape", [(64, 64), (123, 457), (300, 200), (37, 5), (1, 1)])
+def test_hatchmodel_layer_is_exactly_canvas_size(shape: tuple[int, int]) -> None:
+    grey = drawing(*shape)
+    res = hatch_canvas(local_model(), grey, hint, TEX, seed=3)
+    assert res.layer.shape == (*shape, 4) and res.layer.dtype == np.uint8
+    assert res.sketch.shape == shape
+    assert (res.layer[:, :, :3] == 0).all()  # black ink; alpha carries the hatching
+
+
+def test_hatchmodel_empty_canvas_gives_empty_layer() -> None:
+    res = hatch_canvas(local_model(), np.full((50, 70), 255, np.uint8), hint, TEX)
+    assert res.info["empty"] is True
+    assert res.layer.shape == (50, 70, 4) and not res.layer.any()
+
+
+def test_hatchmodel_lines_are_removed_from_the_layer() -> None:
+    grey = drawing(128, 128)
+    res = hatch_canvas(local_model(), grey, hint, TEX, seed=None)
+    lines = ink_of(grey) > 0.25
+    assert (res.layer[:, :, 3][lines] == 0).all()
+    kept = hatch_canvas(local_model(), grey, hint, TEX, seed=None, keep_lines=True)
+    assert kept.layer[:, :, 3].sum() >= res.layer[:, :, 3].sum()
+
+
+def test_hatchmodel_framing_keeps_aspect_and_centres_the_box() -> None:
+    box = (10, 50, 100, 300)  # 40 tall, 200 wide
+    f = frame_for(box, Framing(fill=0.5))
+    assert f.side == 400  # the long side / fill, square
+    assert abs((f.y0 + f.side / 2) - 30) <= 1 and abs((f.x0 + f.side / 2) - 200) <= 1
+    assert ink_bbox(np.zeros((5, 5), np.float32)) is None
+
+
+def test_hatchmodel_tiles_cover_with_overlap() -> None:
+    for length, tile, overlap in ((256, 64, 16), (300, 64, 16), (64, 64, 16), (65, 64, 16)):
+        starts = tile_starts(length, tile, overlap)
+        assert starts[0] == 0 and starts[-1] + tile == max(length, tile)
+        assert all(b - a <= tile - overlap for a, b in zip(starts, starts[1:], strict=False))
+    w = blend_window(64, 16)
+    assert w.max() == pytest.approx(1.0) and w.min() > 0
+
+
+def test_hatchmodel_tiling_has_no_seams() -> None:
+    model = local_model(64)
+    rng = np.random.default_rng(1)
+    cnt = drawing(200, 200)
+    tex = rng.integers(0, 256, (4, 200, 200)).astype(np.uint8)
+    ill = hint(64)
+    whole = infer_working(model, cnt, ill, tex, None, tile=256)["sketch"][0]
+    tiled = infer_working(model, cnt, ill, tex, None, tile=64, overlap=24)["sketch"][0]
+    # Same result as one pass (the receptive field is small, the blend hides tile borders)
+    assert np.abs(whole - tiled).max() < 0.05
+    # and no step at the tile borders: jumps across them are like jumps anywhere else
+    starts = tile_starts(200, 64, 24)
+    borders = sorted({s + 64 for s in starts[:-1]} | {s for s in starts[1:]})
+    step = np.abs(np.diff(tiled, axis=1))
+    ref = np.abs(np.diff(whole, axis=1))
+    for b in borders:
+        assert step[:, b - 1].mean() <= 1.2 * ref[:, b - 1].mean() + 1e-3
+
+
+def test_hatchmodel_large_resolution_is_tiled_and_sized_back() -> None:
+    grey = drawing(500, 380)
+    res = hatch_canvas(local_model(64), grey, hint, TEX, seed=1, resolution=160)
+    assert res.info["tiles"] > 1 and res.layer.shape == (500, 380, 4)
+
+
+def test_hatchmodel_bad_pipeline_inputs() -> None:
+    model = local_model()
+    with pytest.raises(HatchInputError, match="H x W uint8"):
+        hatch_canvas(model, np.zeros((5, 5, 3), np.uint8), hint, TEX)
+    with pytest.raises(HatchInputError, match="resolution"):
+        hatch_canvas(model, drawing(64, 64), hint, TEX, resolution=5000)
+    with pytest.raises(HatchInputError, match="4 tone images"):
+        hatch_canvas(model, drawing(64, 64), hint, TEX[:3])
+    with pytest.raises(HatchInputError, match="masks"):
+        hatch_canvas(model, drawing(64, 64), hint, TEX, want_masks=True)

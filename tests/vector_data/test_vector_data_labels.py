@@ -1,0 +1,134 @@
+"""Rasteriser and labels: known intersections, endpoints and corners are vertices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from training.lines import labels as L
+from training.lines.sample import SOURCES, SampleError, make_sample
+from training.lines.splits import SplitError
+
+
+def pts(*xy: tuple[float, float]) -> np.ndarray:
+    return np.array(xy, dtype=np.float32)
+
+
+def near(vertices: np.ndarray, x: float, y: float, tol: float = 0.5) -> bool:
+    return bool(len(vertices)) and float(np.min(np.hypot(*(vertices - [x, y]).T))) <= tol
+
+
+def test_crossing_of_two_lines_is_found_exactly() -> None:
+    strokes = [pts((10, 10), (90, 90)), pts((10, 90), (90, 10))]
+    v, edges, kinds = L.find_graph(strokes, pen_width=2.0)
+    assert near(v, 50, 50, 1e-3)
+    for x, y in [(10, 10), (90, 90), (10, 90), (90, 10)]:
+        assert near(v, x, y, 1e-3), f"endpoint ({x},{y}) is not a vertex"
+    assert len(v) == 5
+    centre = int(np.argmin(np.hypot(*(v - [50, 50]).T)))
+    assert sum(centre in e for e in edges) == 4  # four stroke pieces meet at the crossing
+    assert kinds[centre] == "cross"
+
+
+def test_self_intersection_and_many_crossings() -> None:
+    # A figure-of-eight style loop crossing itself at (50, 50), and a comb of 5 verticals
+    # crossing a horizontal: 5 more crossings.
+    loop = pts((20, 20), (80, 80), (80, 20), (20, 80))
+    comb = [pts((x, 100), (x, 140)) for x in (110, 120, 130, 140, 150)]
+    bar = pts((100, 120), (160, 120))
+    v, _, kinds = L.find_graph([loop, *comb, bar], pen_width=1.0)
+    assert near(v, 50, 50, 1e-3)
+    for x in (110, 120, 130, 140, 150):
+        assert near(v, x, 120, 1e-3)
+    assert kinds.count("cross") == 6
+
+
+def test_corner_over_45_degrees_is_a_vertex_and_a_gentle_bend_is_not() -> None:
+    sharp = pts((10, 10), (60, 10), (60, 60))  # 90° turn
+    v, _, _ = L.find_graph([sharp], pen_width=2.0)
+    assert near(v, 60, 10, 1.0)
+    gentle = pts((10, 100), (60, 100), (110, 100 + 50 * np.tan(np.radians(20))))  # 20° turn
+    v, _, _ = L.find_graph([gentle], pen_width=2.0)
+    assert len(v) == 2 and not near(v, 60, 100, 3.0)
+
+
+def test_grid_index_finds_the_same_pairs_as_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0, 200, (60, 2))
+    b = a + rng.uniform(-30, 30, (60, 2))
+    strokes = [np.stack([p, q]).astype(np.float32) for p, q in zip(a, b, strict=True)]
+    found = {(round(float(x), 3), round(float(y), 3)) for *_, (x, y) in L.intersections(strokes, [False] * 60)}
+
+    def cross(p, r, q, s):  # brute force reference, test-only
+        den = r[0] * s[1] - r[1] * s[0]
+        if abs(den) < 1e-12:
+            return None
+        t = ((q - p)[0] * s[1] - (q - p)[1] * s[0]) / den
+        u = ((q - p)[0] * r[1] - (q - p)[1] * r[0]) / den
+        return p + t * r if 0 <= t <= 1 and 0 <= u <= 1 else None
+
+    brute = set()
+    for i in range(60):
+        for j in range(i + 1, 60):
+            hit = cross(a[i], b[i] - a[i], a[j], b[j] - a[j])
+            if hit is not None:
+                brute.add((round(float(hit[0]), 3), round(float(hit[1]), 3)))
+    assert found == brute and len(brute) > 5
+
+
+def test_label_map_paints_discs_over_ink() -> None:
+    s = make_sample("doodle", "train", 3, size=128, pen_width=2.0, augment=False)
+    assert s.image.shape == s.labels.shape == (128, 128) and s.image.dtype == np.uint8
+    assert set(np.unique(s.labels)) <= {0, 1, 2}
+    for x, y in s.vertices:
+        assert s.labels[int(round(y)), int(round(x))] == L.VERTEX
+    # Ink is dark on white: labelled ink is darker than background.
+    assert s.image[s.labels == 1].mean() < s.image[s.labels == 0].mean() - 100
+    # Each stroke's first and last point is a vertex (strokes that close on themselves aside).
+    for st in s.strokes:
+        if not L.is_closed(st, s.pen_width):
+            assert near(s.vertices, *st[0], tol=L.disc_radius(2.0))
+            assert near(s.vertices, *st[-1], tol=L.disc_radius(2.0))
+
+
+@pytest.mark.parametrize("source", SOURCES)
+def test_samples_are_deterministic_and_split_by_drawing(source: str) -> None:
+    a = make_sample(source, "val", 2, size=64, seed=7)
+    b = make_sample(source, "val", 2, size=64, seed=7)
+    assert np.array_equal(a.image, b.image) and np.array_equal(a.labels, b.labels)
+    assert a.edges == b.edges and a.vertices.dtype == np.float32
+    assert not np.array_equal(a.image, make_sample(source, "val", 2, size=64, seed=8).image)
+    ids = {
+        split: {make_sample(source, split, i, size=32).drawing_id for i in range(3)}
+        for split in ("train", "val", "test")
+    }
+    parts = {split: {p for d in v for p in d.split("|")} for split, v in ids.items()}
+    assert not parts["train"] & parts["test"] and not parts["val"] & parts["test"]
+
+
+def test_hershey_and_kanji_splits_are_disjoint_by_source_drawing() -> None:
+    from training.lines import hershey, kanjivg
+
+    for listing in (hershey.glyph_ids, kanjivg.kanji_files):
+        train, val, test = (set(listing(s)) for s in ("train", "val", "test"))
+        assert train and val and test and not (train & test) and not (val & test)
+    # Variants share their kanji's split.
+    code_split = {}
+    for split in ("train", "val", "test"):
+        for name in kanjivg.kanji_files(split):
+            code = name[:-4].split("-")[0]
+            assert code_split.setdefault(code, split) == split
+
+
+def test_pen_width_range_and_bad_inputs() -> None:
+    thin = make_sample("hershey", "train", 1, pen_width=1.0, augment=False)
+    thick = make_sample("hershey", "train", 1, pen_width=9.0, augment=False)
+    assert (thick.labels > 0).sum() > 3 * (thin.labels > 0).sum()
+    with pytest.raises(SampleError, match="unknown line source"):
+        make_sample("quickdraw", "train", 0)
+    with pytest.raises(SplitError, match="unknown split"):
+        make_sample("doodle", "holdout", 0)
+    with pytest.raises(SampleError, match="pen width"):
+        make_sample("doodle", "train", 0, pen_width=100.0)
+    with pytest.raises(SampleError, match="negative"):
+        make_sample("doodle", "train", -1)

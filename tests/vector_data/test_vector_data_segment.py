@@ -1,0 +1,90 @@
+"""The inference wrapper: any image size, tiling, bad inputs, missing or corrupt weights."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from daemon import weights
+from daemon.models.seg_unet import NetSpec, SegUNet
+from daemon.vector import segment
+from daemon.vector.segment import Segmenter, SegmentError
+from daemon.weights import WeightsError, sha256_file
+
+
+def write_weights(folder: Path, spec: NetSpec, name: str = "segtest") -> Path:
+    torch.manual_seed(0)
+    state = {k: v.half() if v.is_floating_point() else v for k, v in SegUNet(spec).state_dict().items()}
+    pt = folder / f"{name}.pt"
+    torch.save(state, pt)
+    (folder / f"{name}.json").write_text(json.dumps({"net": spec.as_json(), "sha256": sha256_file(pt)}))
+    return pt
+
+
+@pytest.fixture
+def small(tmp_path: Path) -> Segmenter:
+    write_weights(tmp_path, NetSpec(5, 3, 2, 1, width=4, max_width=8))
+    return Segmenter.load("segtest", weights_dir=tmp_path)
+
+
+def test_predict_returns_probabilities_at_any_size(small: Segmenter) -> None:
+    for h, w in [(1, 1), (37, 61), (64, 64)]:
+        gray = np.random.default_rng(0).integers(0, 256, (h, w), dtype=np.uint8)
+        p = small.predict(gray)
+        assert p.shape == (3, h, w) and p.dtype == np.float32
+        assert np.allclose(p.sum(axis=0), 1.0, atol=1e-4)
+    assert small.predict(np.full((20, 20, 1), 255, np.uint8)).shape == (3, 20, 20)
+
+
+def test_tiled_prediction_matches_whole_image_inside_tiles(
+    small: Segmenter, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    gray = np.random.default_rng(1).integers(0, 256, (90, 130), dtype=np.uint8)
+    whole = small.predict(gray)
+    monkeypatch.setattr(segment, "TILE", 64)
+    monkeypatch.setattr(segment, "TILE_MARGIN", 16)
+    tiled = small.predict(gray)
+    assert tiled.shape == whole.shape
+    # The small net's receptive field is within the margin: tiles agree away from the padding.
+    assert np.abs(tiled - whole)[:, 8:-8, 8:-8].max() < 0.05
+
+
+def test_bad_images_are_refused_by_name(small: Segmenter) -> None:
+    with pytest.raises(SegmentError, match="uint8"):
+        small.predict(np.zeros((8, 8), np.float32))
+    with pytest.raises(SegmentError, match="one grey channel"):
+        small.predict(np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(SegmentError, match="empty"):
+        small.predict(np.zeros((0, 8), np.uint8))
+    with pytest.raises(SegmentError, match="numpy array"):
+        small.predict([[0]])
+
+
+def test_missing_and_corrupt_weights_are_recorded_unavailable(tmp_path: Path) -> None:
+    with pytest.raises(WeightsError, match="cannot be used"):
+        Segmenter.load("nothere", weights_dir=tmp_path)
+    pt = write_weights(tmp_path, NetSpec(5, 3, 2, 1, width=4, max_width=8), "broken")
+    pt.write_bytes(b"not a torch file")
+    with pytest.raises(WeightsError, match="sha256|corrupt"):
+        Segmenter.load("broken", weights_dir=tmp_path)
+    status = {s.name: s for s in weights.statuses()}
+    assert not status["broken"].available and status["broken"].reason
+    # A card whose net description is impossible is a clear error too.
+    write_weights(tmp_path, NetSpec(5, 3, 2, 1, width=4, max_width=8), "badnet")
+    card = json.loads((tmp_path / "badnet.json").read_text())
+    card["net"]["k1"] = 4
+    (tmp_path / "badnet.json").write_text(json.dumps(card))
+    with pytest.raises(WeightsError, match="odd kernels"):
+        Segmenter.load("badnet", weights_dir=tmp_path)
+
+
+def test_load_default_returns_none_when_weights_are_missing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path)
+    monkeypatch.setattr(segment, "_DEFAULT", None)
+    assert segment.load_default("seg") is None
+    status = {s.name: s for s in weights.statuses()}
+    assert status["seg"].available is False and "missing" in status["seg"].reason

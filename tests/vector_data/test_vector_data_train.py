@@ -1,0 +1,110 @@
+"""Real (tiny) training runs and the bad-input paths of train-seg / eval-seg / preview-lines."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from daemon.cli import main as dhi
+from training.seg.config import ConfigError, from_dict, load_config
+from training.seg.train import train
+
+TINY = {
+    "run": {"name": "t", "checkpoint_minutes": 0.0, "log_every": 1, "val_every": 1000},
+    "net": {"k1": 5, "k2": 3, "d": 2, "r": 1, "width": 4, "max_width": 8},
+    "data": {"size": 48, "crop": 32, "epoch_size": 8, "val_per_source": 1, "workers": 0, "freq_samples": 4},
+    "optim": {"lr": 0.01, "batch": 4, "steps": 16, "warmup": 1},
+}
+
+
+def tiny(tmp_path: Path, **changes: dict) -> Path:
+    data = json.loads(json.dumps(TINY))
+    data["run"]["out"] = str(tmp_path / "run")
+    for section, values in changes.items():
+        data[section].update(values)
+    lines = []
+    for section, values in data.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
+    path = tmp_path / "tiny.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def losses(run: Path) -> list[float]:
+    recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return [r["loss"] for r in recs if "loss" in r and "val" not in r]
+
+
+@pytest.mark.slow
+def test_tiny_training_lowers_the_loss_and_resumes(tmp_path: Path) -> None:
+    cfg = load_config(tiny(tmp_path))
+    best = train(cfg, quiet=True)
+    run = tmp_path / "run"
+    seen = losses(run)
+    assert len(seen) == 16
+    assert sum(seen[-4:]) / 4 < 0.7 * sum(seen[:4]) / 4, seen
+    assert (run / "best.pt").exists() and (run / "last.pt").exists() and 0 <= best["miou"] <= 1
+    assert (run / "val_iou.png").exists() and (run / "val_loss.png").exists()
+    # Resuming with more steps continues from step 16, not from scratch.
+    cfg.optim.steps = 20
+    train(cfg, quiet=True)
+    assert len(losses(run)) == 20
+    assert torch.load(run / "last.pt", weights_only=True)["step"] == 20
+
+
+@pytest.mark.slow
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    good = tiny(tmp_path, optim={"steps": 4})
+    assert dhi(["train-seg", "--config", str(good)]) == 0
+    before = (tmp_path / "run" / "last.pt").read_bytes()
+    # An absurd learning rate blows the weights up: the loss turns inf/NaN within steps.
+    bad = tiny(tmp_path, optim={"steps": 40, "lr": 1e30, "clip": 0.0, "warmup": 1})
+    assert dhi(["train-seg", "--config", str(bad)]) == 3
+    err = capsys.readouterr().err
+    assert "the loss became" in err and "last good checkpoint" in err and "step 4" in err
+    assert (tmp_path / "run" / "last.pt").read_bytes() == before
+
+
+def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(ConfigError, match="cannot take a 32-px input"):
+        from_dict({**TINY, "net": {"k1": 7, "k2": 3, "d": 4, "r": 3, "padded": False}})
+    with pytest.raises(ConfigError, match="unknown key net.depth"):
+        from_dict({"net": {"depth": 4}})
+    with pytest.raises(ConfigError, match="must be int"):
+        from_dict({"net": {"k1": "7"}})
+    with pytest.raises(ConfigError, match="val_per_source = 0"):
+        from_dict({"data": {"val_per_source": 0}})
+    assert dhi(["train-seg", "--config", str(tmp_path / "none.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "broken.toml").write_text("[net\nk1 = 7")
+    assert dhi(["train-seg", "--config", str(tmp_path / "broken.toml")]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    impossible = tiny(tmp_path, net={"d": 6})
+    assert dhi(["train-seg", "--config", str(impossible)]) == 2
+    assert "cannot take a 32-px input" in capsys.readouterr().err
+
+
+def test_eval_and_preview_refuse_bad_inputs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"\x00garbage")
+    assert dhi(["eval-seg", str(corrupt), "--out", str(tmp_path / "e")]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    assert dhi(["eval-seg", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "e")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert dhi(["eval-seg", "--per-source", "0", "--out", str(tmp_path / "e")]) == 2
+    assert "empty" in capsys.readouterr().err
+    assert dhi(["preview-lines", "--sources", "quickdraw", "--out", str(tmp_path / "p.png")]) == 2
+    assert "unknown" in capsys.readouterr().err
+
+
+def test_corrupt_last_checkpoint_is_a_clear_stop(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    cfg = tiny(tmp_path)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "last.pt").write_bytes(b"half a file")
+    assert dhi(["train-seg", "--config", str(cfg)]) == 3
+    err = capsys.readouterr().err
+    assert "corrupt" in err and "--fresh" in err

@@ -1,0 +1,1 @@
+"""Training code for DHI's models: datasets, losses, train and eval commands, plots, model cards."""

@@ -1,0 +1,162 @@
+"""The SHAD3S training set as the hatching models see it (thesis §4.4, §4.6).
+
+Reads the data format of `training/hatch_data/FORMAT.md`: a root with `manifest.jsonl`
+(one JSON object per sample: id, subset, split, path, texture, light, sha256) and one
+folder per sample holding 8-bit grey PNGs (cnt, ill, hi, mid, sha, shw, dif, sk).
+
+A sample becomes the model's inputs: contour, illumination hint, and a random crop of
+each of the four tone textures of its texture set (the seed's code stacks four), all
+scaled to [-1, 1] with white = +1; the targets are the sketch and, for the split
+model, the four illumination masks. The manifest grows while the synthesis runs, so
+`refresh()` re-reads it; the progressive curriculum (§4.7.1) picks subsets by their
+maximum solid count.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from daemon.hatch.infer import texture_window, to_unit
+from daemon.models.hatch_nets import MASKS
+
+log = logging.getLogger("dhi.train.hatch")
+
+INPUT_FILES = ("cnt", "ill")
+TARGET_FILES = ("sk",)
+
+
+class DatasetError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Entry:
+    id: str
+    subset: int
+    split: str
+    folder: Path
+    texture: str
+    light: dict
+
+
+def read_manifest(root: Path) -> list[Entry]:
+    """Every complete line of `root/manifest.jsonl` (a half-written last line is skipped)."""
+    path = root / "manifest.jsonl"
+    if not path.exists():
+        raise DatasetError(f"{path} is missing: is {root} a SHAD3S data root?")
+    entries = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            entries.append(
+                Entry(
+                    id=str(rec["id"]),
+                    subset=int(rec["subset"]),
+                    split=str(rec["split"]),
+                    folder=root / rec["path"],
+                    texture=str(rec["texture"]),
+                    light=dict(rec.get("light") or {}),
+                )
+            )
+        except (ValueError, KeyError, TypeError) as exc:
+            log.warning("manifest %s line %d skipped: %s", path, n, exc)
+    return entries
+
+
+def read_grey(path: Path, size: int | None) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise DatasetError(f"{path} is missing or not a readable PNG")
+    if size is not None and img.shape != (size, size):
+        interp = cv2.INTER_AREA if img.shape[0] > size else cv2.INTER_LINEAR
+        img = cv2.resize(img, (size, size), interpolation=interp)
+    return img
+
+
+class TextureCache:
+    """Texture sets by name, loaded once through `daemon.hatch.tam`."""
+
+    def __init__(self) -> None:
+        self._sets: dict[str, np.ndarray] = {}
+
+    def get(self, name: str) -> np.ndarray:
+        if name not in self._sets:
+            from daemon.hatch.tam import load_texture_set
+
+            self._sets[name] = np.ascontiguousarray(load_texture_set(name))
+        return self._sets[name]
+
+
+class Shad3sDataset:
+    """Random access to (inputs, targets) arrays for one split of a SHAD3S root."""
+
+    def __init__(
+        self,
+        root: Path,
+        split: str = "train",
+        size: int = 256,
+        masks: bool = False,
+        subsets: tuple[int, ...] | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.root = Path(root)
+        self.split = split
+        self.size = size
+        self.masks = masks
+        self.subsets = subsets
+        self.rng = np.random.default_rng(seed)
+        self.textures = TextureCache()
+        self.entries: list[Entry] = []
+        self.refresh()
+
+    def refresh(self) -> int:
+        """Re-read the manifest (the synthesis may still be adding samples)."""
+        entries = [e for e in read_manifest(self.root) if e.split == self.split]
+        if self.subsets is not None:
+            entries = [e for e in entries if e.subset in self.subsets]
+        self.entries = entries
+        return len(entries)
+
+    def available_subsets(self) -> list[int]:
+        return sorted({e.subset for e in self.entries})
+
+    def indices_upto(self, max_solids: int) -> np.ndarray:
+        """Indices of samples whose subset allows at most `max_solids` solids."""
+        return np.array([i for i, e in enumerate(self.entries) if e.subset <= max_solids], int)
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def load(self, i: int, rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+        """One sample as float32 [-1, 1] arrays: cnt, ill (1,H,W), tex (4,H,W), sk, masks."""
+        e = self.entries[i]
+        rng = rng or self.rng
+        out = {k: to_unit(read_grey(e.folder / f"{k}.png", self.size))[None] for k in INPUT_FILES}
+        out["sk"] = to_unit(read_grey(e.folder / "sk.png", self.size))[None]
+        h, w = out["cnt"].shape[1:]
+        tex = texture_window(self.textures.get(e.texture), h, w, rng)
+        out["tex"] = to_unit(tex)
+        if self.masks:
+            out["masks"] = np.stack(
+                [to_unit(read_grey(e.folder / f"{m}.png", self.size)) for m in MASKS]
+            )
+        return out
+
+    def batch(self, indices: np.ndarray | list[int]) -> dict[str, np.ndarray]:
+        items = []
+        for i in indices:
+            try:
+                items.append(self.load(int(i)))
+            except DatasetError as exc:  # a sample still being written, or damaged
+                log.warning("sample %s skipped: %s", self.entries[int(i)].id, exc)
+        if not items:
+            raise DatasetError("no readable samples in this batch")
+        return {k: np.stack([it[k] for it in items]) for k in items[0]}

@@ -1,0 +1,184 @@
+"""Shipping a trained hatching generator: fp16 weights + model card in daemon/weights/.
+
+The card holds what the daemon needs to rebuild and frame the model (`net`,
+`input_size`, `framing`) and the provenance the team brief asks for: data manifest
+hash, training command and budget, commit, metrics, and the sha256 of the .pt file.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from daemon.hatch.infer import DEFAULT_FILL, ink_bbox, ink_of
+from daemon.models.hatch_nets import build_generator, count_parameters, noise_layers, noise_masks
+from daemon.weights import WEIGHTS_DIR, sha256_file
+from training.hatch.dataset import read_grey, read_manifest
+from training.hatch.train import generator_state
+
+MAX_WEIGHTS_BYTES = 30 * 1024 * 1024
+ONNX_OPSET = 17
+
+
+class OnnxGraph(torch.nn.Module):
+    """The generator with its dropout keep-masks as explicit inputs (ones = no noise)."""
+
+    def __init__(self, gen: torch.nn.Module) -> None:
+        super().__init__()
+        self.gen = gen.eval()
+
+    def forward(self, cnt, ill, tex, *noise):  # noqa: ANN001, ANN201 - traced
+        with noise_masks(self.gen, list(noise)):
+            out = self.gen(cnt, ill, tex)
+        return tuple(out[k] for k in sorted(out))
+
+
+def export_onnx(gen: torch.nn.Module, path: Path, size: int = 256) -> Path:
+    """Trace `gen` to ONNX with dynamic batch and size (needs the `onnx` package)."""
+    gen = gen.eval()
+    layers = noise_layers(gen)
+    x = (torch.ones(1, 1, size, size), torch.ones(1, 1, size, size), torch.ones(1, 4, size, size))
+    noise = [torch.ones(1, c, size // f, size // f) for _, c, f in layers]
+    with torch.no_grad():
+        outputs = sorted(gen(*x))
+    names = ["cnt", "ill", "tex"] + [f"noise{i}" for i in range(len(noise))]
+    axes = {n: {0: "batch", 2: "height", 3: "width"} for n in names + outputs}
+    torch.onnx.export(
+        OnnxGraph(gen),
+        (*x, *noise),
+        str(path),
+        input_names=names,
+        output_names=outputs,
+        dynamic_axes=axes,
+        opset_version=ONNX_OPSET,
+        dynamo=False,
+    )
+    return path
+
+
+def git_commit(root: Path) -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def measure_framing(data_root: Path, ids: list[str], size: int, limit: int = 400) -> dict:
+    """Median (box long side / frame side) and box centre over training contours."""
+    entries = {e.id: e for e in read_manifest(data_root)}
+    fills, centres = [], []
+    for i in ids[:: max(1, len(ids) // limit)]:
+        e = entries.get(i)
+        if e is None:
+            continue
+        try:
+            cnt = read_grey(e.folder / "cnt.png", size)
+        except ValueError:
+            continue
+        box = ink_bbox(ink_of(cnt))
+        if box is None:
+            continue
+        y0, y1, x0, x1 = box
+        fills.append(max(y1 - y0, x1 - x0) / size)
+        centres.append(((y0 + y1) / 2 / size, (x0 + x1) / 2 / size))
+    if not fills:
+        return {"fill": DEFAULT_FILL, "center": [0.5, 0.5], "samples": 0}
+    c = np.median(np.array(centres), axis=0)
+    return {
+        "fill": round(float(np.median(fills)), 4),
+        "center": [round(float(c[0]), 4), round(float(c[1]), 4)],
+        "samples": len(fills),
+    }
+
+
+def export(
+    ckpt: Path,
+    name: str,
+    run: str = "gan",
+    data_root: Path | None = None,
+    command: str = "",
+    metrics: dict[str, Any] | None = None,
+    weights_dir: Path | None = None,
+) -> Path:
+    """Write `<name>.pt` (fp16 state dict) and `<name>.json`; return the card's path."""
+    state, net, meta = generator_state(ckpt, run)
+    cfg = meta["config"]
+    gen = build_generator(net)
+    gen.load_state_dict(state)  # proves the state matches the architecture before shipping
+    half = {k: v.half() if v.is_floating_point() else v for k, v in gen.state_dict().items()}
+    wdir = Path(weights_dir or WEIGHTS_DIR)
+    wdir.mkdir(parents=True, exist_ok=True)
+    pt = wdir / f"{name}.pt"
+    torch.save(half, pt)
+    if pt.stat().st_size > MAX_WEIGHTS_BYTES:
+        raise RuntimeError(f"{pt} is {pt.stat().st_size / 2**20:.1f} MB, over the 30 MB limit")
+    onnx_path = wdir / f"{name}.onnx"
+    # the ONNX copy is built from the fp16 weights the daemon loads, so both backends agree
+    gen.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in half.items()})
+    export_onnx(gen, onnx_path, int(cfg["size"]))
+    root = Path(data_root or cfg["data"])
+    manifest = root / "manifest.jsonl"
+    ids = list(meta["train_ids"])
+    repo = Path(__file__).resolve().parents[2]
+    card = {
+        "name": name,
+        "variant": net.variant,
+        "description": (
+            "SHAD3S direct model (thesis §4.5): U-Net generator (contour, gnomon hint, "
+            "4 tone textures -> sketch), trained with a 70x70 PatchGAN, L1 x100 + GAN"
+            if run == "gan"
+            else "L1-only U-Net baseline (same generator, no discriminator)"
+        ),
+        "net": net.as_dict(),
+        "parameters": count_parameters(gen),
+        "input_size": int(cfg["size"]),
+        "framing": measure_framing(root, ids, int(cfg["size"])),
+        "dtype": "float16",
+        "data": {
+            "root": str(root),
+            "manifest_sha256": sha256_file(manifest) if manifest.exists() else None,
+            "train_samples": len(ids),
+            "train_ids_sha256": hashlib.sha256("\n".join(ids).encode()).hexdigest(),
+            "split": cfg["split"],
+        },
+        "training": {
+            "run": run,
+            "iterations": int(meta["iteration"]),
+            "minutes": round(float(meta["elapsed"]) / 60, 1),
+            "batch": cfg["batch"],
+            "lr": cfg["lr"],
+            "beta1": cfg["beta1"],
+            "lambda_l1": cfg["lambda_l1"],
+            "curriculum": cfg["curriculum"],
+            "command": command,
+            "checkpoint": str(ckpt),
+        },
+        "commit": git_commit(repo),
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "metrics": metrics or {},
+        "onnx": {"file": onnx_path.name, "sha256": sha256_file(onnx_path), "opset": ONNX_OPSET},
+        "sha256": sha256_file(pt),
+    }
+    path = wdir / f"{name}.json"
+    path.write_text(json.dumps(card, indent=2) + "\n")
+    return path
+
+
+def update_card_metrics(
+    name: str, metrics: dict[str, Any], weights_dir: Path | None = None
+) -> Path:
+    """Merge evaluation results into an existing card (the sha256 stays the weights')."""
+    path = Path(weights_dir or WEIGHTS_DIR) / f"{name}.json"
+    card = json.loads(path.read_text())
+    card.setdefault("metrics", {}).update(metrics)
+    path.write_text(json.dumps(card, indent=2) + "\n")
+    return path

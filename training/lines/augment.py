@@ -1,0 +1,80 @@
+"""On-the-fly augmentation (§3.4.1) and the photometric variation of scanned sketches.
+
+Geometry is applied to the vector strokes before rasterising, so the labels
+(vertices, discs) stay exact: translation by up to 1/20 of the canvas, a
+horizontal flip, rotation by up to 1/20 of a circle, scaling by up to 1/20.
+Photometry (grey ink, off-white paper, paper noise, light blur) is applied to
+the rendered image only; the labels come from the clean coverage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Geometry:
+    shift: tuple[float, float]
+    flip: bool
+    angle: float  # radians
+    scale: float
+
+
+def random_geometry(rng: np.random.Generator, size: int) -> Geometry:
+    return Geometry(
+        shift=(float(rng.uniform(-size / 20, size / 20)), float(rng.uniform(-size / 20, size / 20))),
+        flip=bool(rng.random() < 0.5),
+        angle=float(rng.uniform(-2 * np.pi / 20, 2 * np.pi / 20)),
+        scale=float(1.0 + rng.uniform(-1 / 20, 1 / 20)),
+    )
+
+
+def apply_geometry(strokes: list[np.ndarray], geo: Geometry, size: int) -> list[np.ndarray]:
+    c = (size - 1) / 2.0
+    cos, sin = np.cos(geo.angle), np.sin(geo.angle)
+    m = geo.scale * np.array([[cos, -sin], [sin, cos]])
+    if geo.flip:
+        m = m @ np.array([[-1.0, 0.0], [0.0, 1.0]])
+    shift = np.asarray(geo.shift)
+    return [(((s - c) @ m.T) + c + shift).astype(np.float32) for s in strokes]
+
+
+@dataclass(frozen=True)
+class Photometry:
+    paper: float  # paper brightness, 0..1
+    ink: float  # ink darkness at full coverage, 0..1
+    noise: float  # per-pixel noise sigma, 0..1 scale
+    texture: float  # low-frequency paper texture amplitude
+    blur: float  # Gaussian blur sigma in pixels (0 = none)
+
+
+CLEAN = Photometry(paper=1.0, ink=1.0, noise=0.0, texture=0.0, blur=0.0)
+
+
+def random_photometry(rng: np.random.Generator) -> Photometry:
+    return Photometry(
+        paper=float(rng.uniform(0.82, 1.0)),
+        ink=float(rng.uniform(0.55, 1.0)),
+        noise=float(rng.uniform(0.0, 0.035)),
+        texture=float(rng.uniform(0.0, 0.04)),
+        blur=float(rng.uniform(0.3, 0.9)) if rng.random() < 0.5 else 0.0,
+    )
+
+
+def shade(coverage: np.ndarray, photo: Photometry, rng: np.random.Generator) -> np.ndarray:
+    """Turn ink coverage (0..1, per stroke darkness already folded in) into a uint8 scan."""
+    h, w = coverage.shape
+    paper = np.full((h, w), photo.paper, dtype=np.float32)
+    if photo.texture > 0:
+        tex = rng.normal(0.0, 1.0, (h // 8 + 2, w // 8 + 2)).astype(np.float32)
+        tex = cv2.resize(tex, (w, h), interpolation=cv2.INTER_CUBIC)
+        paper += photo.texture * tex
+    img = paper * (1.0 - photo.ink * coverage)
+    if photo.blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), photo.blur)
+    if photo.noise > 0:
+        img += rng.normal(0.0, photo.noise, (h, w)).astype(np.float32)
+    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)

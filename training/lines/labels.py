@@ -1,0 +1,263 @@
+"""Ground-truth vertices, graph and label map of a drawing (§3.4.1).
+
+Vertices are stroke endpoints, sharp corners (windowed turning angle above
+~45°) and every stroke intersection. Intersections are found through a uniform
+spatial grid: only segments that share a grid cell are tested, so the cost
+grows with the number of nearby pairs, not with all O(n²) segment pairs.
+Vertices closer than one disc radius are merged (their discs would make one
+blob anyway). The label map is 0 background, 1 edge (ink), 2 vertex (a disc of
+radius tied to the pen width around each vertex, painted over the ink).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+BACKGROUND, EDGE, VERTEX = 0, 1, 2
+CORNER_DEGREES = 45.0
+INK_THRESHOLD = 0.4  # coverage above which a pixel counts as ink
+GRID_CELL = 16.0  # px; the spatial index's cell for the intersection search
+
+
+def disc_radius(pen_width: float) -> float:
+    """Radius of a vertex disc: it must reach past the ink on both sides of the line."""
+    return 0.5 * pen_width + 2.0
+
+
+def corner_window(pen_width: float) -> float:
+    """Arc length over which turning is measured: hand wobble below it is not a corner."""
+    return max(4.0, 1.2 * pen_width)
+
+
+@dataclass
+class Candidate:
+    xy: np.ndarray  # (2,)
+    stroke: int
+    s: float  # arc length along the stroke where the vertex sits
+    kind: str  # "end", "corner", "cross"
+
+
+def _arc_length(stroke: np.ndarray) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(stroke.astype(np.float64), axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def is_closed(stroke: np.ndarray, pen_width: float) -> bool:
+    return len(stroke) > 3 and float(np.linalg.norm(stroke[0] - stroke[-1])) <= max(
+        1.0, 0.5 * pen_width
+    )
+
+
+def corners(stroke: np.ndarray, window: float, closed: bool) -> list[tuple[float, np.ndarray]]:
+    """(arc length, point) of each corner: local maxima of the turning angle above 45°."""
+    s = _arc_length(stroke)
+    total = float(s[-1])
+    if total < 2 * window:
+        return []
+    # Sample the turning at every polyline point and at 1-px steps in between.
+    fine = np.union1d(s, np.arange(0.0, total, 1.0))
+    x = np.interp(fine, s, stroke[:, 0])
+    y = np.interp(fine, s, stroke[:, 1])
+
+    def at(t: np.ndarray) -> np.ndarray:
+        if closed:
+            t = np.mod(t, total)
+        return np.stack([np.interp(t, s, stroke[:, 0]), np.interp(t, s, stroke[:, 1])], axis=1)
+
+    here = np.stack([x, y], axis=1)
+    back = here - at(fine - window)
+    fwd = at(fine + window) - here
+    nb = np.linalg.norm(back, axis=1)
+    nf = np.linalg.norm(fwd, axis=1)
+    ok = (nb > 1e-6) & (nf > 1e-6)
+    if not closed:
+        ok &= (fine >= window) & (fine <= total - window)
+    cos = np.where(ok, (back * fwd).sum(axis=1) / np.maximum(nb * nf, 1e-12), 1.0)
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    hot = angle > CORNER_DEGREES
+    found = []
+    # Each run of consecutive hot samples is one corner, at its sharpest sample.
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], hot.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        i = a + int(np.argmax(angle[a:b]))
+        found.append((float(fine[i]), here[i].astype(np.float64)))
+    if closed and len(found) >= 2 and hot[0] and hot[-1]:
+        # A run that wraps around the start of a closed stroke was counted twice.
+        found.pop()
+    return found
+
+
+def _segments(strokes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All segments as (a, b) endpoints, their stroke id, index within the stroke, and start s."""
+    a, b, sid, idx, s0 = [], [], [], [], []
+    for k, st in enumerate(strokes):
+        if len(st) < 2:
+            continue
+        s = _arc_length(st)
+        a.append(st[:-1])
+        b.append(st[1:])
+        sid.append(np.full(len(st) - 1, k))
+        idx.append(np.arange(len(st) - 1))
+        s0.append(s[:-1])
+    if not a:
+        z = np.zeros((0, 2))
+        return z, z, np.zeros(0, int), np.zeros((0, 2))
+    seg_a = np.concatenate(a).astype(np.float64)
+    seg_b = np.concatenate(b).astype(np.float64)
+    meta = np.stack([np.concatenate(sid), np.concatenate(idx)], axis=1)
+    return seg_a, seg_b, meta, np.concatenate(s0)[:, None]
+
+
+def grid_candidate_pairs(seg_a: np.ndarray, seg_b: np.ndarray, cell: float) -> np.ndarray:
+    """Pairs (i<j) of segments whose bounding boxes share a grid cell (the spatial index)."""
+    if len(seg_a) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    lo = np.floor(np.minimum(seg_a, seg_b) / cell).astype(np.int64)
+    hi = np.floor(np.maximum(seg_a, seg_b) / cell).astype(np.int64)
+    nx = hi[:, 0] - lo[:, 0] + 1
+    ny = hi[:, 1] - lo[:, 1] + 1
+    count = nx * ny
+    seg = np.repeat(np.arange(len(seg_a)), count)
+    # Enumerate the cells of each bounding box without a Python loop.
+    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    cx = lo[seg, 0] + offset % nx[seg]
+    cy = lo[seg, 1] + offset // nx[seg]
+    key = (cx + (1 << 20)) * (1 << 21) + (cy + (1 << 20))
+    order = np.argsort(key, kind="stable")
+    key, seg = key[order], seg[order]
+    starts = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
+    ends = np.concatenate([starts[1:], [len(key)]])
+    pairs = []
+    for a, b in zip(starts, ends, strict=True):
+        m = b - a
+        if m < 2:
+            continue
+        i, j = np.triu_indices(m, 1)
+        pairs.append(np.stack([seg[a + i], seg[a + j]], axis=1))
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64)
+    p = np.sort(np.concatenate(pairs), axis=1)
+    return np.unique(p, axis=0)
+
+
+def intersections(
+    strokes: list[np.ndarray], closed: list[bool], cell: float = GRID_CELL
+) -> list[tuple[int, float, int, float, np.ndarray]]:
+    """Proper crossings as (stroke1, s1, stroke2, s2, point); neighbouring segments are skipped."""
+    seg_a, seg_b, meta, s0 = _segments(strokes)
+    pairs = grid_candidate_pairs(seg_a, seg_b, cell)
+    if len(pairs) == 0:
+        return []
+    i, j = pairs[:, 0], pairs[:, 1]
+    same = meta[i, 0] == meta[j, 0]
+    gap = np.abs(meta[i, 1] - meta[j, 1])
+    nseg = np.array([max(len(s) - 1, 0) for s in strokes])[meta[i, 0]]
+    closed_arr = np.array(closed)[meta[i, 0]]
+    adjacent = same & ((gap <= 1) | (closed_arr & (gap == nseg - 1)))
+    i, j = i[~adjacent], j[~adjacent]
+    p, r = seg_a[i], seg_b[i] - seg_a[i]
+    q, d = seg_a[j], seg_b[j] - seg_a[j]
+    denom = r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[:, 0] * d[:, 1] - qp[:, 1] * d[:, 0]) / denom
+        u = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
+    hit = (np.abs(denom) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    out = []
+    len_i = np.linalg.norm(r, axis=1)
+    len_j = np.linalg.norm(d, axis=1)
+    for k in np.flatnonzero(hit):
+        point = p[k] + t[k] * r[k]
+        out.append(
+            (
+                int(meta[i[k], 0]),
+                float(s0[i[k], 0] + t[k] * len_i[k]),
+                int(meta[j[k], 0]),
+                float(s0[j[k], 0] + u[k] * len_j[k]),
+                point,
+            )
+        )
+    return out
+
+
+def find_graph(
+    strokes: list[np.ndarray], pen_width: float
+) -> tuple[np.ndarray, list[tuple[int, int]], list[str]]:
+    """Vertices (N,2), edges between consecutive vertices along strokes, and vertex kinds."""
+    closed = [is_closed(s, pen_width) for s in strokes]
+    cands: list[Candidate] = []
+    window = corner_window(pen_width)
+    for k, st in enumerate(strokes):
+        if len(st) == 0:
+            continue
+        s = _arc_length(st)
+        if not closed[k]:
+            cands.append(Candidate(st[0].astype(np.float64), k, 0.0, "end"))
+            if len(st) > 1 and s[-1] > 0:
+                cands.append(Candidate(st[-1].astype(np.float64), k, float(s[-1]), "end"))
+        for sc, xy in corners(st, window, closed[k]):
+            cands.append(Candidate(xy, k, sc, "corner"))
+    crossing_ids: list[tuple[int, int]] = []
+    for k1, s1, k2, s2, xy in intersections(strokes, closed):
+        crossing_ids.append((len(cands), len(cands) + 1))
+        cands.append(Candidate(xy, k1, s1, "cross"))
+        cands.append(Candidate(xy, k2, s2, "cross"))
+    if not cands:
+        return np.zeros((0, 2), np.float32), [], []
+
+    # Merge candidates closer than a disc radius (union-find over KD-tree neighbour pairs).
+    xy = np.array([c.xy for c in cands])
+    parent = np.arange(len(cands))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    links = list(cKDTree(xy).query_pairs(disc_radius(pen_width)))
+    links += crossing_ids
+    for a, b in links:
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([root(a) for a in range(len(cands))])
+    uniq, label = np.unique(roots, return_inverse=True)
+    vertices = np.zeros((len(uniq), 2))
+    np.add.at(vertices, label, xy)
+    vertices /= np.bincount(label)[:, None]
+    rank = {"cross": 3, "corner": 2, "end": 1}
+    kinds = [""] * len(uniq)
+    for c, v in zip(cands, label, strict=True):
+        if rank[c.kind] > rank.get(kinds[v], 0):
+            kinds[v] = c.kind
+
+    # Edges: consecutive vertices along each stroke (closed strokes wrap around).
+    per_stroke: dict[int, list[tuple[float, int]]] = {}
+    for c, v in zip(cands, label, strict=True):
+        per_stroke.setdefault(c.stroke, []).append((c.s, int(v)))
+    edges: set[tuple[int, int]] = set()
+    for k, items in per_stroke.items():
+        items.sort()
+        seq = [v for _, v in items]
+        if closed[k] and len(seq) > 1:
+            seq.append(seq[0])
+        for u, v in zip(seq[:-1], seq[1:], strict=True):
+            if u != v:
+                edges.add((min(u, v), max(u, v)))
+    return vertices.astype(np.float32), sorted(edges), kinds
+
+
+def label_map(coverage: np.ndarray, vertices: np.ndarray, pen_width: float) -> np.ndarray:
+    """0 background / 1 edge (ink) / 2 vertex disc, as H×W uint8."""
+    labels = np.where(coverage >= INK_THRESHOLD, EDGE, BACKGROUND).astype(np.uint8)
+    shift = 4
+    r = int(round(disc_radius(pen_width) * (1 << shift)))
+    for x, y in vertices:
+        centre = (int(round(x * (1 << shift))), int(round(y * (1 << shift))))
+        cv2.circle(labels, centre, r, VERTEX, -1, cv2.LINE_8, shift)
+    return labels

@@ -1,0 +1,108 @@
+"""Export a train-seg checkpoint as shipped weights: fp16 `daemon/weights/<name>.pt` + model card.
+
+    python -m training.seg.export --checkpoint data/runs/seg/cpu-7343-mwx/best.pt \
+        --eval out/eval-seg/metrics.json --name seg
+
+The card records the data, the training command, the commit (`git rev-parse HEAD`),
+the held-out metrics from `dhi eval-seg` and the sha256 of the weights file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from daemon.weights import WEIGHTS_DIR, sha256_file
+from training.seg import checkpoint
+
+MAX_BYTES = 10 * 1024 * 1024
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def export(
+    ck_path: Path, name: str, eval_json: Path | None, command: str, out_dir: Path = WEIGHTS_DIR
+) -> dict[str, Any]:
+    ck = checkpoint.load(ck_path)
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["model"].items()}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pt = out_dir / f"{name}.pt"
+    torch.save(state, pt)
+    if pt.stat().st_size > MAX_BYTES:
+        raise SystemExit(f"{pt} is {pt.stat().st_size / 1e6:.1f} MB, over the 10 MB limit")
+    cfg = ck.get("config", {})
+    metrics: dict[str, Any] = {"validation_best": ck.get("best", {})}
+    if eval_json is not None:
+        ev = json.loads(eval_json.read_text())
+        model = ev["models"][0]
+        metrics["test"] = {
+            "split": ev["split"],
+            "samples": ev["samples"],
+            "overall": model["metrics"]["all"],
+            "groups": {k: v for k, v in model["metrics"].items() if k != "all"},
+        }
+    card = {
+        "name": name,
+        "variant": "fp16",
+        "task": "per-pixel background/edge/vertex segmentation of line drawings (thesis §3.3.1)",
+        "net": ck["spec"],
+        "loss": cfg.get("loss", {}).get("kind", "?"),
+        "input": "H×W uint8 grey, dark ink on white; net input 1 - gray/255; pad with white",
+        "classes": ["background", "edge", "vertex"],
+        "data": {
+            "sources": cfg.get("data", {}).get("sources"),
+            "generator": "training.lines (Hershey single-stroke fonts, KanjiVG, procedural doodles)",
+            "canvas": cfg.get("data", {}).get("size"),
+            "train_crop": cfg.get("data", {}).get("crop"),
+            "pen_width_px": [1.0, 10.0],
+            "splits": "seeded by source drawing id (training.lines.splits)",
+        },
+        "training": {
+            "steps": ck["step"],
+            "epochs_started": ck["epoch"] + 1,
+            "crops_seen": ck["step"] * cfg.get("optim", {}).get("batch", 0),
+            "wall_minutes": round(ck.get("elapsed_s", 0.0) / 60, 1),
+            "optimiser": cfg.get("optim", {}),
+            "hardware": "2 shared CPU cores, 1 torch thread",
+        },
+        "command": command,
+        "commit": git_commit(),
+        "metrics": metrics,
+        "sha256": sha256_file(pt),
+        "bytes": pt.stat().st_size,
+    }
+    (out_dir / f"{name}.json").write_text(json.dumps(card, indent=2) + "\n")
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m training.seg.export")
+    p.add_argument("--checkpoint", required=True, type=Path)
+    p.add_argument("--name", default="seg")
+    p.add_argument("--eval", type=Path, default=None, help="metrics.json written by dhi eval-seg")
+    p.add_argument("--command", default="dhi train-seg --config training/seg/configs/cpu.toml")
+    args = p.parse_args(argv)
+    try:
+        card = export(args.checkpoint, args.name, args.eval, args.command)
+    except checkpoint.CheckpointError as exc:
+        print(f"export: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {WEIGHTS_DIR / (args.name + '.pt')} ({card['bytes']} bytes, sha256 {card['sha256'][:12]}…)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

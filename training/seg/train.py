@@ -1,0 +1,340 @@
+"""`dhi train-seg`: train the segmentation U-Net from a TOML config.
+
+Seeded and resumable: `<out>/last.pt` is written every few minutes (and on
+Ctrl-C / SIGTERM), `<out>/best.pt` whenever validation mIoU improves, and a
+rerun of the same command resumes from `last.pt`. Metrics go to
+`<out>/metrics.jsonl`, plots to `<out>/val_iou.png` and `<out>/val_loss.png`.
+A non-finite loss stops the run with a message; the last good checkpoint is
+kept untouched. Multi-GPU: launch with `torchrun --nproc-per-node N -m
+training.seg.train --config ...`; DDP and a DistributedSampler split the work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Sampler
+from torch.utils.data.distributed import DistributedSampler
+
+from daemon.models.seg_unet import NetSpec, SegUNet, image_to_tensor
+from training.lines.sample import LineSample
+from training.seg import checkpoint
+from training.seg.config import TrainConfig, load_config
+from training.seg.data import LinesDataset, fixed_set
+from training.seg.losses import class_weights, label_frequencies, seg_loss
+from training.seg.metrics import SegScore
+
+
+class TrainingStopped(RuntimeError):
+    """Training cannot go on (NaN loss, bad checkpoint); the message says what to do."""
+
+
+class EpochSampler(Sampler[int]):
+    """A seeded permutation per epoch (or a DistributedSampler's shard), resumable mid-epoch."""
+
+    def __init__(self, n: int, seed: int, distributed: bool) -> None:
+        self.n, self.seed, self.epoch, self.skip = n, seed, 0, 0
+        self.dist = DistributedSampler(range(n), shuffle=True, seed=seed) if distributed else None
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = epoch, skip
+        if self.dist is not None:
+            self.dist.set_epoch(epoch)
+
+    def _order(self) -> list[int]:
+        if self.dist is not None:
+            return list(self.dist)
+        g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+        return torch.randperm(self.n, generator=g).tolist()
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._order()[self.skip :])
+
+    def __len__(self) -> int:
+        return len(self._order()) - self.skip
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise TrainingStopped("run.device is cuda but no CUDA device is visible")
+        local = int(os.environ.get("LOCAL_RANK", 0))
+        return torch.device("cuda", local)
+    return torch.device("cpu")
+
+
+def lr_at(cfg: TrainConfig, step: int, elapsed_s: float = 0.0) -> float:
+    """Warm-up, then cosine decay to 2% over the steps (or over the time budget, whichever
+    runs out first, with schedule "cosine-time": on a shared CPU the step rate is unknown)."""
+    o = cfg.optim
+    if step < o.warmup:
+        return o.lr * (step + 1) / o.warmup
+    if o.schedule == "constant":
+        return o.lr
+    t = min(1.0, (step - o.warmup) / max(1, o.steps - o.warmup))
+    if o.schedule == "cosine-time" and cfg.run.max_minutes > 0:
+        t = max(t, min(1.0, elapsed_s / (cfg.run.max_minutes * 60)))
+    return o.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def make_optimizer(cfg: TrainConfig, params: Any) -> torch.optim.Optimizer:
+    if cfg.optim.name == "rmsprop":
+        return torch.optim.RMSprop(
+            params, lr=cfg.optim.lr, alpha=cfg.optim.alpha, weight_decay=cfg.optim.weight_decay
+        )
+    return torch.optim.Adam(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+
+
+def estimate_omega(cfg: TrainConfig) -> torch.Tensor:
+    """Eq. 3.2's class weights from the label frequencies of a fixed batch of training samples."""
+    ds = LinesDataset("train", cfg.data.freq_samples, cfg.data.sources, cfg.data.size, None, seed=cfg.run.seed)
+    labels = torch.stack([ds[i][1] for i in range(len(ds))])
+    return class_weights(label_frequencies(labels))
+
+
+@torch.no_grad()
+def evaluate(
+    model: torch.nn.Module,
+    samples: list[LineSample],
+    device: torch.device,
+    loss_kind: str,
+    omega: torch.Tensor,
+    batch: int = 8,
+) -> dict[str, Any]:
+    """Objective, plain cross-entropy, per-class IoU and vertex recall over a fixed sample list."""
+    was_training = model.training
+    model.eval()
+    score = SegScore()
+    tot_obj = tot_xent = 0.0
+    for i in range(0, len(samples), batch):
+        chunk = samples[i : i + batch]
+        x = image_to_tensor(torch.from_numpy(np.stack([s.image for s in chunk])))[:, None].to(device)
+        y = torch.from_numpy(np.stack([s.labels for s in chunk]).astype(np.int64)).to(device)
+        logits = model(x)
+        tot_obj += float(seg_loss(loss_kind, logits, y, omega)) * len(chunk)
+        tot_xent += float(seg_loss("xent", logits, y)) * len(chunk)
+        pred = logits.argmax(dim=1).cpu().numpy()
+        for p, s in zip(pred, chunk, strict=True):
+            score.add(p, s.labels)
+    model.train(was_training)
+    out: dict[str, Any] = score.summary()
+    out["loss"] = tot_obj / len(samples)
+    out["xent"] = tot_xent / len(samples)
+    return out
+
+
+def _plots(out: Path) -> None:
+    try:
+        from training.seg.plots import plot_runs
+
+        plot_runs([out], out)
+    except Exception as exc:  # noqa: BLE001 - a plot failure must never stop training
+        print(f"(could not draw plots: {exc})", file=sys.stderr)
+
+
+def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[str, Any]:
+    """Run (or resume) training; returns the best validation metrics."""
+    from tqdm import tqdm
+
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    device = pick_device(cfg.run.device)
+    if distributed:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        rank, world = dist.get_rank(), dist.get_world_size()
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+    else:
+        rank, world = 0, 1
+    main = rank == 0
+    torch.set_num_threads(cfg.run.threads)
+    torch.manual_seed(cfg.run.seed + rank)
+    out = Path(cfg.run.out)
+    last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "metrics.jsonl"
+
+    model = SegUNet(cfg.net).to(device)
+    if distributed:
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    optim = make_optimizer(cfg, model.parameters())
+    step, epoch, batch_in_epoch = 0, 0, 0
+    elapsed_before = 0.0  # training seconds of earlier sessions of this run
+    best: dict[str, Any] = {"miou": -1.0}
+    if fresh and main:
+        for p in (last_path, best_path, log_path):
+            p.unlink(missing_ok=True)
+    if last_path.exists():
+        try:
+            ck = checkpoint.load(last_path)
+        except checkpoint.CheckpointError as exc:
+            raise TrainingStopped(
+                f"{exc}; start over with --fresh, or delete {last_path} to keep best.pt"
+            ) from None
+        if NetSpec.from_json(ck["spec"]) != cfg.net:
+            raise TrainingStopped(
+                f"{last_path} holds {NetSpec.from_json(ck['spec']).name}, but the config asks for "
+                f"{cfg.net.name}: use another run.out or --fresh"
+            )
+        model.load_state_dict(ck["model"])
+        optim.load_state_dict(ck["optim"])
+        step, epoch, batch_in_epoch = ck["step"], ck["epoch"], ck["batch_in_epoch"]
+        best = ck.get("best", best)
+        elapsed_before = float(ck.get("elapsed_s", 0.0))
+        omega = torch.tensor(ck["omega"])
+        if main and not quiet:
+            print(f"resuming {cfg.run.name} from {last_path} at step {step}", file=sys.stderr)
+    else:
+        omega = estimate_omega(cfg)
+    net = (
+        torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
+        if distributed
+        else model
+    )
+
+    ds = LinesDataset("train", cfg.data.epoch_size, cfg.data.sources, cfg.data.size, cfg.data.crop, seed=cfg.run.seed)
+    sampler = EpochSampler(len(ds), cfg.run.seed, distributed)
+    val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
+
+    def payload() -> dict[str, Any]:
+        return {
+            "model": model.state_dict(),
+            "optim": optim.state_dict(),
+            "step": step,
+            "epoch": epoch,
+            "batch_in_epoch": batch_in_epoch,
+            "spec": cfg.net.as_json(),
+            "config": cfg.as_json(),
+            "omega": omega.tolist(),
+            "best": best,
+            "elapsed_s": elapsed_before + time.time() - t_start,
+        }
+
+    stop_signal: list[int] = []
+    if main:
+        signal.signal(signal.SIGTERM, lambda signum, frame: stop_signal.append(signum))
+    out.mkdir(parents=True, exist_ok=True)
+    log = open(log_path, "a") if main else None  # noqa: SIM115 - closed in finally
+    t_start = time.time()
+    t_ckpt = time.time()
+    bar = tqdm(total=cfg.optim.steps, initial=step, disable=not main or quiet, desc=cfg.run.name, unit="step")
+    running: list[float] = []
+
+    def write(record: dict[str, Any]) -> None:
+        if log is not None:
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+
+    def validate_now() -> None:
+        nonlocal best
+        metrics = evaluate(model, val, device, cfg.loss.kind, omega)
+        write({"step": step, "epoch": epoch, "time": elapsed_before + time.time() - t_start, "val": metrics})
+        bar.set_postfix(miou=f"{metrics['miou']:.4f}", vtx=f"{metrics['iou_vertex']:.3f}")
+        if metrics["miou"] > best.get("miou", -1.0):
+            best = {**metrics, "step": step}
+            checkpoint.save(best_path, payload())
+
+    try:
+        while step < cfg.optim.steps:
+            ds.set_epoch(epoch)
+            sampler.set_epoch(epoch, skip=batch_in_epoch * cfg.optim.batch)
+            loader = DataLoader(
+                ds,
+                batch_size=cfg.optim.batch,
+                sampler=sampler,
+                num_workers=cfg.data.workers,
+                drop_last=True,
+                persistent_workers=False,
+                worker_init_fn=lambda _: torch.set_num_threads(1),
+            )
+            for images, labels in loader:
+                for group in optim.param_groups:
+                    group["lr"] = lr_at(cfg, step, elapsed_before + time.time() - t_start)
+                x = image_to_tensor(images)[:, None].to(device, non_blocking=True)
+                y = labels.to(device, non_blocking=True)
+                logits = net(x)
+                loss = seg_loss(cfg.loss.kind, logits, y, omega)
+                if not torch.isfinite(loss):
+                    kept = f"{last_path} (step {torch.load(last_path, weights_only=True)['step']})" if last_path.exists() else "none was written yet"
+                    raise TrainingStopped(
+                        f"the loss became {float(loss)} at step {step}; training stopped. "
+                        f"The last good checkpoint is {kept}. Lower optim.lr "
+                        f"(now {cfg.optim.lr}) or set optim.clip, then rerun to resume."
+                    )
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.optim.clip > 0:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.clip)
+                optim.step()
+                step += 1
+                batch_in_epoch += 1
+                running.append(loss.item())
+                if main:
+                    bar.update(1)
+                    if step % cfg.run.log_every == 0:
+                        write({"step": step, "epoch": epoch, "time": elapsed_before + time.time() - t_start,
+                               "loss": float(np.mean(running)), "lr": optim.param_groups[0]["lr"]})
+                        bar.set_description(f"{cfg.run.name} loss {np.mean(running):.4f}")
+                        running.clear()
+                    if step % cfg.run.val_every == 0 or step == cfg.optim.steps:
+                        validate_now()
+                        _plots(out)
+                    elapsed = elapsed_before + time.time() - t_start
+                    out_of_time = cfg.run.max_minutes > 0 and elapsed > cfg.run.max_minutes * 60
+                    if time.time() - t_ckpt > cfg.run.checkpoint_minutes * 60 or out_of_time or stop_signal:
+                        checkpoint.save(last_path, payload())
+                        t_ckpt = time.time()
+                    if out_of_time or stop_signal:
+                        reason = "signal" if stop_signal else f"time budget of {cfg.run.max_minutes} min"
+                        print(f"\nstopping at step {step} ({reason}); resume by rerunning", file=sys.stderr)
+                        if not stop_signal:
+                            validate_now()
+                            _plots(out)
+                        return best
+                if step >= cfg.optim.steps:
+                    break
+            else:
+                epoch += 1
+                batch_in_epoch = 0
+        if main:
+            checkpoint.save(last_path, payload())
+            _plots(out)
+        return best
+    except KeyboardInterrupt:
+        if main:
+            checkpoint.save(last_path, payload())
+            print(f"\ninterrupted at step {step}; saved {last_path}; rerun to resume", file=sys.stderr)
+        raise
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
+        if distributed:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry for `python -m training.seg.train` (what torchrun launches)."""
+    p = argparse.ArgumentParser(prog="python -m training.seg.train")
+    p.add_argument("--config", required=True)
+    p.add_argument("--fresh", action="store_true")
+    args = p.parse_args(argv)
+    from training.cli_seg import run_train
+
+    return run_train(args.config, args.fresh)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
