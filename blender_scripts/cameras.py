@@ -54,7 +54,9 @@ class Pose:
         return asdict(self)
 
 
-def sample_pose(seed: int, pose_index: int, target_z: float, cfg: PoseConfig = PoseConfig()) -> Pose:
+def sample_pose(
+    seed: int, pose_index: int, target_z: float, cfg: PoseConfig = PoseConfig()
+) -> Pose:
     rng = scene_rng(seed, "pose", pose_index)
     phi = rng.uniform(0.0, 360.0)
     theta = rng.uniform(*cfg.polar_deg)

@@ -23,7 +23,7 @@ import math
 import random
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Union
+from typing import Any
 
 PRIMITIVES: tuple[str, ...] = ("cube", "cylinder", "prism", "sphere", "pyramid", "cone")
 
@@ -49,10 +49,17 @@ SYMMETRY_SHIFT_STD = math.sqrt(0.25)
 UNION = "∪"
 DIFFERENCE = "−"
 # ASCII spellings accepted when decoding (the shell and some editors mangle ∪ and −).
-_OP_ALIASES = {UNION: UNION, "U": UNION, "u": UNION, "|": UNION, DIFFERENCE: DIFFERENCE, "-": DIFFERENCE}
+_OP_ALIASES = {
+    UNION: UNION,
+    "U": UNION,
+    "u": UNION,
+    "|": UNION,
+    DIFFERENCE: DIFFERENCE,
+    "-": DIFFERENCE,
+}
 
 MAX_SOLIDS = 6
-Tree = Union[int, tuple[str, "Tree", "Tree"]]
+Tree = int | tuple[str, "Tree", "Tree"]
 
 
 class GrammarError(ValueError):
@@ -69,9 +76,13 @@ def check_pmf(values: Sequence[float], names: Sequence[str], what: str) -> tuple
         )
     for name, v in zip(names, vals, strict=True):
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise GrammarError(f"the {what} PMF value for {name} must be a finite number, got {v!r}")
+            raise GrammarError(
+                f"the {what} PMF value for {name} must be a finite number, got {v!r}"
+            )
         if v < 0:
-            raise GrammarError(f"the {what} PMF value for {name} is negative ({v}); use values >= 0")
+            raise GrammarError(
+                f"the {what} PMF value for {name} is negative ({v}); use values >= 0"
+            )
     total = math.fsum(vals)
     if abs(total - 1.0) > 1e-6:
         raise GrammarError(
@@ -119,15 +130,25 @@ class GrammarConfig:
     union_rate: float = 0.7  # probability that a combining node is ∪ rather than −
     primitive_pmf: tuple[float, ...] = DEFAULT_PRIMITIVE_PMF
     orientation_pmf: tuple[float, ...] = DEFAULT_ORIENTATION_PMF
+    exact_leaves: int | None = None  # fix N instead of N ~ U{1..K} (benchmarks per solid count)
 
     def __post_init__(self) -> None:
+        if self.exact_leaves is not None and not 1 <= self.exact_leaves <= self.max_solids:
+            raise GrammarError(
+                f"exact_leaves must be in 1..K={self.max_solids}, got {self.exact_leaves}"
+            )
         if isinstance(self.max_solids, bool) or not isinstance(self.max_solids, int):
-            raise GrammarError(f"the solid bound K must be an integer 1..6, got {self.max_solids!r}")
+            raise GrammarError(
+                f"the solid bound K must be an integer 1..6, got {self.max_solids!r}"
+            )
         if not 1 <= self.max_solids <= MAX_SOLIDS:
             raise GrammarError(
                 f"the solid bound K (the subset) must be in 1..{MAX_SOLIDS}, got {self.max_solids}"
             )
-        for name, rate in (("symmetry rate f", self.symmetry_rate), ("union rate", self.union_rate)):
+        for name, rate in (
+            ("symmetry rate f", self.symmetry_rate),
+            ("union rate", self.union_rate),
+        ):
             if not (isinstance(rate, int | float) and 0.0 <= rate <= 1.0):
                 raise GrammarError(f"the {name} must be a probability in [0, 1], got {rate!r}")
         check_pmf(self.primitive_pmf, PRIMITIVES, "primitive")
@@ -153,7 +174,12 @@ class Primitive:
     mirror_centre: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        d["scale"], d["translation"] = (
+            list(self.scale),
+            list(self.translation),
+        )  # as JSON reads back
+        return d
 
     @staticmethod
     def from_json(d: dict[str, Any]) -> Primitive:
@@ -208,12 +234,14 @@ def _choice(rng: random.Random, names: Sequence[str], pmf: Sequence[float]) -> s
 
 def sample_counts(rng: random.Random, cfg: GrammarConfig) -> tuple[int, int, int]:
     """(N, N1, N2): N uniform on 1..K, N2 ~ Binomial(⌊N/2⌋, f), N1 = N − 2·N2."""
-    n = rng.randint(1, cfg.max_solids)
+    n = cfg.exact_leaves or rng.randint(1, cfg.max_solids)
     n2 = sum(1 for _ in range(n // 2) if rng.random() < cfg.symmetry_rate)
     return n, n - 2 * n2, n2
 
 
-def sample_tree(rng: random.Random, n_single: int, n_pairs: int, union_rate: float) -> tuple[Tree, list[tuple[int, int]]]:
+def sample_tree(
+    rng: random.Random, n_single: int, n_pairs: int, union_rate: float
+) -> tuple[Tree, list[tuple[int, int]]]:
     """The bottom-up tree over N1 singles and N2 pairs; also returns the pairs' leaf indices."""
     kinds = ["single"] * n_single + ["pair"] * n_pairs
     rng.shuffle(kinds)

@@ -90,7 +90,9 @@ def run(job: dict) -> None:
     sc.collection.objects.link(cam)
     sc.camera = cam
     cam.location = Vector(spec["camera_location"])
-    cam.rotation_euler = (Vector(spec["camera_target"]) - cam.location).to_track_quat("-Z", "Y").to_euler()
+    cam.rotation_euler = (
+        (Vector(spec["camera_target"]) - cam.location).to_track_quat("-Z", "Y").to_euler()
+    )
 
     vl = sc.view_layers[0]
     vl.use_pass_diffuse_direct = True
@@ -127,7 +129,13 @@ def main() -> int:
         with open(argv[0], encoding="utf-8") as f:
             run(json.load(f))
     except Exception as exc:  # noqa: BLE001 - the host prints it plainly
-        emit({"event": "error", "message": f"{type(exc).__name__}: {exc}", "trace": traceback.format_exc()})
+        emit(
+            {
+                "event": "error",
+                "message": f"{type(exc).__name__}: {exc}",
+                "trace": traceback.format_exc(),
+            }
+        )
         return 1
     return 0
 

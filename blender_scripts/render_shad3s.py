@@ -24,7 +24,7 @@ if ROOT not in sys.path:
 import bpy  # type: ignore[import-not-found]  # noqa: E402
 
 from blender_scripts.cameras import PoseConfig, sample_pose  # noqa: E402
-from blender_scripts.grammar import GrammarConfig, sample_composite, scene_rng  # noqa: E402
+from blender_scripts.grammar import Composite, GrammarConfig, sample_composite, scene_rng  # noqa: E402
 from blender_scripts.scene import (  # noqa: E402
     Degenerate,
     build_composite,
@@ -43,21 +43,38 @@ def emit(event: dict) -> None:
 
 def run(job: dict) -> None:
     stage = setup_stage(job["size"], job["samples"], job["line_px"], job.get("threads", 1))
-    pose_cfg = PoseConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in job["pose"].items()})
+    pose_cfg = PoseConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in job["pose"].items()}
+    )
     emit({"event": "ready", "blender": bpy.app.version_string})
     for spec in job["scenes"]:
-        cfg = GrammarConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec["grammar"].items()})
+        cfg = GrammarConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in spec["grammar"].items()}
+        )
         seed = spec["seed"]
         built = None
         rejects = []
-        for attempt in range(job["max_attempts"]):
-            comp = sample_composite(scene_rng(seed, "composite", attempt), cfg)
+        forced = spec.get("composite")  # re-render a recorded composite (meta.json "csg")
+        for attempt in range(1 if forced else job["max_attempts"]):
+            comp = (
+                Composite.from_json(forced)
+                if forced
+                else sample_composite(scene_rng(seed, "composite", attempt), cfg)
+            )
             try:
                 built = build_composite(comp, stage.solids)
                 break
             except Degenerate as exc:
                 rejects.append({"attempt": attempt, "prefix": comp.prefix, "reason": str(exc)})
-                emit({"event": "reject", "scene": spec["key"], "attempt": attempt, "prefix": comp.prefix, "reason": str(exc)})
+                emit(
+                    {
+                        "event": "reject",
+                        "scene": spec["key"],
+                        "attempt": attempt,
+                        "prefix": comp.prefix,
+                        "reason": str(exc),
+                    }
+                )
                 clear_solids(stage)
         if built is None:
             emit({"event": "scene_failed", "scene": spec["key"], "rejects": rejects})
@@ -77,15 +94,17 @@ def run(job: dict) -> None:
             place_sun(stage, pose.light_world)
             t0 = time.perf_counter()
             files = render_passes(stage, out_dir)
-            emit({
-                "event": "pose",
-                "scene": spec["key"],
-                "pose": pose.to_json(),
-                "dir": out_dir,
-                "files": files,
-                "render_s": time.perf_counter() - t0,
-                **scene_meta,
-            })
+            emit(
+                {
+                    "event": "pose",
+                    "scene": spec["key"],
+                    "pose": pose.to_json(),
+                    "dir": out_dir,
+                    "files": files,
+                    "render_s": time.perf_counter() - t0,
+                    **scene_meta,
+                }
+            )
         clear_solids(stage)
     emit({"event": "done"})
 
@@ -100,7 +119,13 @@ def main() -> int:
             job = json.load(f)
         run(job)
     except Exception as exc:  # noqa: BLE001 - report to the host, which prints it plainly
-        emit({"event": "error", "message": f"{type(exc).__name__}: {exc}", "trace": traceback.format_exc()})
+        emit(
+            {
+                "event": "error",
+                "message": f"{type(exc).__name__}: {exc}",
+                "trace": traceback.format_exc(),
+            }
+        )
         return 1
     return 0
 

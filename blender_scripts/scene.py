@@ -59,11 +59,18 @@ def _unit_solid(bm: bmesh.types.BMesh, kind: str) -> None:
         # A 4-sided cone is a pyramid; radius 0.5*sqrt(2) puts its base corners on the unit square.
         r1 = 0.5 * math.sqrt(2.0) if kind == "pyramid" else 0.5
         bmesh.ops.create_cone(
-            bm, cap_ends=True, cap_tris=False, segments=segments, radius1=r1,
-            radius2=r2 * (r1 / 0.5), depth=1.0,
+            bm,
+            cap_ends=True,
+            cap_tris=False,
+            segments=segments,
+            radius1=r1,
+            radius2=r2 * (r1 / 0.5),
+            depth=1.0,
         )
         if kind == "pyramid":
-            bmesh.ops.rotate(bm, verts=bm.verts, cent=(0, 0, 0), matrix=Matrix.Rotation(math.pi / 4, 3, "Z"))
+            bmesh.ops.rotate(
+                bm, verts=bm.verts, cent=(0, 0, 0), matrix=Matrix.Rotation(math.pi / 4, 3, "Z")
+            )
     bmesh.ops.remove_doubles(bm, verts=bm.verts, dist=1e-6)
 
 
@@ -82,7 +89,9 @@ def primitive_matrix(p: Primitive) -> Matrix:
     return out
 
 
-def _new_object(name: str, bm: bmesh.types.BMesh, collection: bpy.types.Collection) -> bpy.types.Object:
+def _new_object(
+    name: str, bm: bmesh.types.BMesh, collection: bpy.types.Collection
+) -> bpy.types.Object:
     me = bpy.data.meshes.new(name)
     bm.to_mesh(me)
     ob = bpy.data.objects.new(name, me)

@@ -24,6 +24,7 @@ COMMAND_MODULES: list[str] = [
     "training.hatch_data.cli",
     "training.cli_seg",
     "daemon.plot.cli",
+    "daemon.vector.cli",
 ]
 
 

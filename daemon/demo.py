@@ -17,6 +17,7 @@ SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 STEPS: list[str] = [
     "daemon.demo_daemon",
     "daemon.plot.demo",
+    "daemon.vector.demo",
 ]
 
 

@@ -33,6 +33,7 @@ OP_MODULES: list[str] = [
     "daemon.studio_ops",
     "daemon.hatch.gnomon_ops",
     "daemon.plot.ops",
+    "daemon.vector.ops",
 ]
 
 

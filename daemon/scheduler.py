@@ -172,6 +172,7 @@ class Scheduler:
         self._lock = threading.Lock()
         self._per_owner: dict[str, int] = {}
         self._total = 0
+        self._peak = 0  # the most jobs ever admitted at once (<= max_total)
         self._service = 0.2  # running mean of seconds per job, for retry-after hints
 
     def admit(self, task: Task) -> None:
@@ -197,6 +198,7 @@ class Scheduler:
                 )
             self._per_owner[task.owner] = mine + 1
             self._total += 1
+            self._peak = max(self._peak, self._total)
 
     def done(self, task: Task, seconds: float | None = None) -> None:
         with self._lock:
@@ -216,6 +218,7 @@ class Scheduler:
         with self._lock:
             return {
                 "jobs": self._total,
+                "peak": self._peak,
                 "clients": len(self._per_owner),
                 "mean_service_ms": round(1000 * self._service, 1),
             }

@@ -173,6 +173,7 @@ class WorkerProcess:
         self.jobs = 0
         self.last_rss: int | None = None
         self.ready: dict[str, Any] = {}
+        self.is_ready = False  # started and answered "ready"
         self._seq = 0
 
     # ---- lifecycle --------------------------------------------------------------------
@@ -209,6 +210,7 @@ class WorkerProcess:
                 header = json.loads(sock.recv_multipart()[0])
                 if "ready" in header:
                     self.ready = header["ready"]
+                    self.is_ready = True
                     log.info(
                         "worker ready",
                         extra={"worker": self.index, "pid": self.pid, **self.ready},
@@ -223,6 +225,7 @@ class WorkerProcess:
         raise WorkerFailed(f"worker {self.index} did not start within {START_TIMEOUT:g} s")
 
     def kill(self) -> None:
+        self.is_ready = False
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -333,6 +336,7 @@ class WorkerProcess:
             "index": self.index,
             "pid": self.pid,
             "alive": self.alive(),
+            "ready": self.is_ready and self.alive(),
             "restarts": self.restarts,
             "recycled": self.recycled,
             "jobs": self.jobs,

@@ -44,6 +44,7 @@ PREVIEW_SIZE = 256
 RESULT_BOX = (300, 300)
 CONTOUR_BOX = (120, 90)
 POLL_MS = 30
+TILES_PER_ROW = 6
 
 STATE_STYLE = {
     CONNECTING: ("#8a6d00", "connecting to"),
@@ -76,6 +77,8 @@ class AppletApp:
         self.variant = "dm"
         self.seed = 0
         self.known_revision = -1
+        self.connection = CONNECTING  # as the window shows it (the link's threads may be ahead)
+        self.unsynced = False  # local changes the daemon has not confirmed yet
         self.connected_once = False
         self.models: list[dict[str, Any]] = []
 
@@ -353,6 +356,7 @@ class AppletApp:
         }
 
     def _push(self) -> None:
+        self.unsynced = True  # until the daemon echoes these very settings back
         self.link.push_settings(self.settings())
 
     def _adopt(self, settings: dict[str, Any]) -> None:
@@ -381,14 +385,14 @@ class AppletApp:
         revision = int(snap.get("revision", 0))
         if event.pushed is not None:
             self.known_revision = revision  # our own change, echoed back
+            if event.pushed == self.settings():
+                self.unsynced = False
+        elif first and self.unsynced:
+            self.known_revision = revision  # the user's change is on its way: it wins
         elif first:
             self.known_revision = revision
             self._adopt(snap["settings"])
-        elif (
-            revision > self.known_revision
-            and not self.link.has_pending()
-            and not self.dial.dragging
-        ):
+        elif revision > self.known_revision and not self.unsynced and not self.dial.dragging:
             self.known_revision = revision
             self._adopt(snap["settings"])
             self.say("Settings were changed by another client (GIMP); the applet follows.")
@@ -408,6 +412,9 @@ class AppletApp:
     def _on_variant(self) -> None:
         self.variant = self.variant_var.get()
         self._push()
+        for m in self.models:
+            if str(m.get("variant", "")).lower() == self.variant and not m.get("available"):
+                self.say(f"{m['name']} is unavailable: {m.get('reason', '')}", error=True)
 
     def _show_models(self, models: list[dict[str, Any]]) -> None:
         self.models = models
@@ -417,7 +424,7 @@ class AppletApp:
                 button.configure(text=f"{v.upper()}  (no model loaded)")
             else:
                 m = mine[0]
-                state = "" if m.get("available") else f" — unavailable: {m.get('reason', '')}"
+                state = "" if m.get("available") else "  (unavailable)"
                 button.configure(text=f"{v.upper()}  {m['name']}{state}")
         self._show_state(self.link.state, self.link.endpoint)
 
@@ -433,17 +440,21 @@ class AppletApp:
             ).grid(row=0, column=0)
             return
         for name in names:
+            self._texture_tile(name)  # in catalogue order, whichever loads first
             self._load_texture_folder(name, select=False)
 
     def _load_texture_folder(self, name_or_folder: str, select: bool) -> None:
+        # Threads get the queue, never `self`: a Tk object must not be freed off the main thread.
+        events = self.events
+
         def work() -> None:
             try:
                 strip = photo.texture_strip(textures.load(name_or_folder))
-                self.events.put(LocalEvent("texture", strip, key=name_or_folder, select=select))
+                events.put(LocalEvent("texture", strip, key=name_or_folder, select=select))
             except textures.TextureError as exc:
-                self.events.put(LocalEvent("texture", error=str(exc), key=name_or_folder))
+                events.put(LocalEvent("texture", error=str(exc), key=name_or_folder))
             except Exception as exc:  # noqa: BLE001 - any failure becomes a message
-                self.events.put(
+                events.put(
                     LocalEvent("texture", error=f"{type(exc).__name__}: {exc}", key=name_or_folder)
                 )
 
@@ -464,10 +475,18 @@ class AppletApp:
             return
         photo_obj = photo.new_photo(self.root, ev.value)
         self._texture_photos[key] = photo_obj
+        self._texture_tile(key).configure(image=photo_obj)
+        if ev.extra.get("select"):
+            self.choose_texture(key)
+            if key not in textures.bundled_names():
+                self.say(f"Texture folder {key} added.")
+        else:
+            self._highlight_texture()
+
+    def _texture_tile(self, key: str) -> tk.Label:
         if key not in self.textures:
             tile = tk.Label(
                 self.texture_row,
-                image=photo_obj,
                 text=textures.label(key),
                 compound="top",
                 bd=3,
@@ -476,17 +495,11 @@ class AppletApp:
                 pady=2,
                 cursor="hand2",
             )
-            tile.grid(row=0, column=len(self.textures), padx=3)
+            n = len(self.textures)
+            tile.grid(row=n // TILES_PER_ROW, column=n % TILES_PER_ROW, padx=3, pady=2)
             tile.bind("<Button-1>", lambda _e, k=key: self.choose_texture(k))
             self.textures[key] = tile
-        else:
-            self.textures[key].configure(image=photo_obj)
-        if ev.extra.get("select"):
-            self.choose_texture(key)
-            if key not in textures.bundled_names():
-                self.say(f"Texture folder {key} added.")
-        else:
-            self._highlight_texture()
+        return self.textures[key]
 
     def choose_texture(self, key: str) -> None:
         self.texture = key
@@ -522,14 +535,16 @@ class AppletApp:
             self.load_contour_file(path, "file")
 
     def load_contour_file(self, path: str, mode: str) -> None:
+        events = self.events
+
         def work() -> None:
             from daemon.imageio import ImageError, load_image
 
             try:
                 img = load_image(path)
-                self.events.put(LocalEvent("contour-file", img, path=path, mode=mode))
+                events.put(LocalEvent("contour-file", img, path=path, mode=mode))
             except ImageError as exc:
-                self.events.put(LocalEvent("contour-file", error=str(exc)))
+                events.put(LocalEvent("contour-file", error=str(exc)))
 
         threading.Thread(target=work, name="dhi-applet-png", daemon=True).start()
 
@@ -619,9 +634,10 @@ class AppletApp:
             settings["texture"] = next(iter(self.textures))
         local = self.contour if self.contour_mode != "daemon" else None
         bundled = set(textures.bundled_names())
+        local_info = dict(self.contour_info)  # the task runs on another thread: no `self`
 
         def task(ctx: TaskContext) -> dict[str, Any]:
-            image, info = local, dict(self.contour_info)
+            image, info = local, local_info
             if image is None:
                 ctx.progress(0.0, "fetching the contour GIMP sent")
                 got = ctx.call("contour_get")
@@ -702,8 +718,7 @@ class AppletApp:
 
     def _dispatch(self, ev: Any) -> None:
         if isinstance(ev, StateEvent):
-            was = getattr(self, "_state", None)
-            self._state = ev.state
+            was, self.connection = self.connection, ev.state
             if ev.state == CONNECTED and (was != CONNECTED or ev.restarted):
                 self.link.call("info", "info")
                 if ev.restarted:
@@ -752,6 +767,7 @@ class AppletApp:
             if ev.error is None:
                 self._show_models(ev.value.result.get("models") or [])
         elif ev.kind == "settings" and ev.error is not None:
+            self.unsynced = False
             self.say(f"The daemon refused the settings: {ev.error}", error=True)
 
     def close(self) -> None:

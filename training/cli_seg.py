@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -32,7 +33,7 @@ def run_train(config: str, fresh: bool = False, quiet: bool = False) -> int:
         return 3
     except KeyboardInterrupt:
         return 130
-    if not quiet:
+    if not quiet and os.environ.get("RANK", "0") == "0":
         shown = {k: round(v, 4) for k, v in best.items() if isinstance(v, float)}
         print(f"best validation: {json.dumps(shown)} (step {best.get('step')})")
     return 0
@@ -57,7 +58,9 @@ def cmd_preview(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train-seg", help="train the vertex/edge segmentation U-Net")
     p.add_argument("--config", required=True, help="training/seg/configs/<name>.toml")
-    p.add_argument("--fresh", action="store_true", help="discard the run's checkpoints and start over")
+    p.add_argument(
+        "--fresh", action="store_true", help="discard the run's checkpoints and start over"
+    )
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval-seg", help="evaluate segmentation nets on the held-out split")
@@ -75,7 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("preview-lines", help="write a grid PNG of training inputs and labels (Fig. 3.5)")
+    p = sub.add_parser(
+        "preview-lines", help="write a grid PNG of training inputs and labels (Fig. 3.5)"
+    )
     p.add_argument("--out", default="out/preview-lines.png")
     p.add_argument("--split", default="train", choices=["train", "val", "test"])
     p.add_argument("--per-source", type=int, default=4)

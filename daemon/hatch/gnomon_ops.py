@@ -20,7 +20,11 @@ def gnomon(job: Job) -> Result:
     size = arg_int(job.args, "size", 256, lo=16, hi=1024)
     img = render_gnomon(azimuth, elevation, size)
     return Result(
-        {"azimuth": azimuth % 360.0, "elevation": elevation, "size": size,
-         "convention": "azimuth about world up: 0 = camera right, 90 = away from the camera"},
+        {
+            "azimuth": azimuth % 360.0,
+            "elevation": elevation,
+            "size": size,
+            "convention": "azimuth about world up: 0 = camera right, 90 = away from the camera",
+        },
         [("hint", img[:, :, None])],
     )

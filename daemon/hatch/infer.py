@@ -38,6 +38,7 @@ from daemon.models.hatch_nets import (
 INK_THRESHOLD = 0.25  # ink fraction above which a pixel counts as a drawn line
 DEFAULT_FILL = 0.55  # long side of the object's box / frame side, when the card has none
 MAX_WORKING = 2048  # largest working resolution (model pixels per frame side)
+TAM_REFERENCE_SIZE = 256  # texture sets are drawn for frames of this size
 
 
 class HatchInputError(ValueError):
@@ -247,16 +248,26 @@ def normalise_lines(grey: np.ndarray) -> np.ndarray:
 
 
 def texture_window(tex: np.ndarray, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
-    """A random (4, h, w) window of a (4, H, W) texture set, tiling it when it is smaller."""
+    """A random (4, h, w) window of a (4, H, W) texture set, with wrap-around: the sets are
+    tileable, so any origin in the tile is valid (and windows larger than the tile repeat)."""
     if tex.ndim != 3 or tex.shape[0] != 4:
         raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {tex.shape}")
     _, th, tw = tex.shape
-    if th < h or tw < w:
-        tex = np.tile(tex, (1, -(-h // th) + 1, -(-w // tw) + 1))
-        _, th, tw = tex.shape
-    y = int(rng.integers(0, th - h + 1))
-    x = int(rng.integers(0, tw - w + 1))
-    return tex[:, y : y + h, x : x + w]
+    y = int(rng.integers(0, th))
+    x = int(rng.integers(0, tw))
+    big = np.tile(tex, (1, -(-(h + y) // th), -(-(w + x) // tw)))
+    return big[:, y : y + h, x : x + w]
+
+
+def scale_texture(tex: np.ndarray, scale: float) -> np.ndarray:
+    """Texture sets are drawn for 256-pixel frames; a model trained on smaller frames saw
+    them scaled with the frame (as `training.hatch_data.synth.scale_textures` does)."""
+    if abs(scale - 1.0) < 1e-6:
+        return tex
+    h, w = tex.shape[1:]
+    size = (max(8, round(w * scale)), max(8, round(h * scale)))
+    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC
+    return np.stack([cv2.resize(t, size, interpolation=interp) for t in tex])
 
 
 def to_unit(img: np.ndarray) -> np.ndarray:
@@ -378,6 +389,9 @@ def hatch_canvas(
     ill = hint(tile)
     if ill.shape != (tile, tile):
         ill = resize(ill, tile)
+    if texture.ndim != 3 or texture.shape[0] != 4:
+        raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {texture.shape}")
+    texture = scale_texture(texture, model.size / TAM_REFERENCE_SIZE)
     tex = texture_window(texture, res, res, rng)
     if progress is not None:
         progress(0.1, "hatching")

@@ -113,11 +113,10 @@ class NetSpec:
 
     def require(self, n: int) -> None:
         if self.sizes(n) is None:
-            nxt = None
             try:
-                nxt = self.valid_size(n)
+                nxt: int | None = self.valid_size(n)
             except NetConfigError:
-                pass
+                nxt = None
             hint = f"; the nearest size it takes is {nxt}" if nxt else ""
             raise NetConfigError(f"{self.name} cannot take a {n}-px input{hint}")
 

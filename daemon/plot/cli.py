@@ -29,16 +29,22 @@ def _add_prepare_args(p: argparse.ArgumentParser, default_profile: str) -> None:
     o.add_argument("--order", choices=ORDERS, default="2opt", help="stroke ordering (default 2opt)")
     o.add_argument("--no-reverse", action="store_true", help="never draw a stroke backwards")
     o.add_argument("--no-dedupe", action="store_true", help="keep segments drawn twice")
-    o.add_argument("--merge", type=float, default=0.05, help="join ends closer than this, mm (0: off)")
+    o.add_argument(
+        "--merge", type=float, default=0.05, help="join ends closer than this, mm (0: off)"
+    )
     o.add_argument("--simplify", type=float, default=0.02, help="simplify tolerance, mm (0: off)")
-    o.add_argument("--min-gap", type=float, default=0.2, help="draw over pen-up gaps shorter than this, mm")
+    o.add_argument(
+        "--min-gap", type=float, default=0.2, help="draw over pen-up gaps shorter than this, mm"
+    )
     o.add_argument("--no-optimise", action="store_true", help="keep the input's strokes and order")
     p.add_argument("--stats", action="store_true", help="print statistics before and after")
 
 
 def _options(args: argparse.Namespace) -> OptimiseOptions:
     if args.no_optimise:
-        return OptimiseOptions(dedupe=False, merge_tolerance=0, simplify_tolerance=0, order="none", min_gap=0)
+        return OptimiseOptions(
+            dedupe=False, merge_tolerance=0, simplify_tolerance=0, order="none", min_gap=0
+        )
     for name in ("merge", "simplify", "min_gap"):
         if getattr(args, name) < 0:
             raise OptimiseError(f"--{name.replace('_', '-')} must be >= 0")
@@ -53,14 +59,16 @@ def _options(args: argparse.Namespace) -> OptimiseOptions:
 
 
 def _prepare(args: argparse.Namespace):
-    from daemon.plot.pipeline import prepare
+    from daemon.plot.pipeline import input_key, prepare
 
     if args.tolerance <= 0:
         raise DocumentError("--tolerance must be positive (mm)")
     profile = load_profile(args.profile)
     doc = read_path(args.input, tolerance=args.tolerance)
     how = Placement(scale=args.scale, fit=args.fit, margin=args.margin)
-    prepared = prepare(doc, profile, how, _options(args))
+    opts = _options(args)
+    prepared = prepare(doc, profile, how, opts)
+    prepared.input_key = input_key(Path(args.input).read_bytes(), profile, how, opts)
     if args.stats:
         print(f"before: {prepared.before.table()}", file=sys.stderr)
         print(f"after:  {prepared.after.table()}", file=sys.stderr)
@@ -141,7 +149,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
     def on_int(_sig: int, _frame: Any) -> None:
         if control.want_stop:
             raise KeyboardInterrupt
-        print("\nstopping safely (feed hold, reset, pen up); Ctrl-C again to abort", file=sys.stderr)
+        print(
+            "\nstopping safely (feed hold, reset, pen up); Ctrl-C again to abort", file=sys.stderr
+        )
         control.stop("interrupted with Ctrl-C")
 
     def on_tstp(_sig: int, _frame: Any) -> None:
@@ -149,7 +159,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
         (control.pause if paused[0] else control.resume)()
         print(f"\n{'paused (Ctrl-Z resumes)' if paused[0] else 'resumed'}", file=sys.stderr)
 
-    bar = tqdm(total=len(program.lines), unit="line", desc="plot", dynamic_ncols=True, disable=args.quiet)
+    bar = tqdm(
+        total=len(program.lines), unit="line", desc="plot", dynamic_ncols=True, disable=args.quiet
+    )
 
     def on_progress(p: Progress) -> None:
         bar.n = p.acked
@@ -170,7 +182,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
             unlock=args.unlock,
             banner_timeout=args.banner_timeout,
         )
-        result = plot_program(program, opts, control, on_progress, source=str(args.input))
+        result = plot_program(
+            program, opts, control, on_progress, str(args.input), input_key=prepared.input_key
+        )
     except GrblError as exc:
         bar.close()
         print(f"dhi plot: {exc}", file=sys.stderr)
@@ -230,7 +244,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", choices=["count", "response"], default="count", help="character counting (default) or send-response")  # fmt: skip
     p.add_argument("--rx-buffer", type=int, default=128, help="controller RX buffer, bytes")
     p.add_argument("--rx-margin", type=int, default=3, help="bytes of the RX buffer left free")
-    p.add_argument("--banner-timeout", type=float, default=10.0, help="seconds to wait for 'Grbl 1.1'")
+    p.add_argument(
+        "--banner-timeout", type=float, default=10.0, help="seconds to wait for 'Grbl 1.1'"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_plot)
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from daemon.demo import SAMPLES
 from daemon.plot.fakegrbl import FakeGrbl
-from daemon.plot.plotjob import PlotOptions, plot_program
 from daemon.plot.pipeline import prepare
+from daemon.plot.plotjob import PlotOptions, plot_program
 from daemon.plot.preview import render_preview
 from daemon.plot.profiles import load_profile
 from daemon.plot.readers import read_path

@@ -624,7 +624,9 @@ def from_url(url: str) -> FakeGrbl:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="run a GRBL 1.1 emulator on a pty")
     p.add_argument("--speed", type=float, default=1.0, help="motion speed factor (0 = instant)")
-    p.add_argument("--baud", type=int, default=115200, help="serial line rate to emulate (0 = none)")
+    p.add_argument(
+        "--baud", type=int, default=115200, help="serial line rate to emulate (0 = none)"
+    )
     args = p.parse_args(argv)
     emu = FakeGrbl(speed=args.speed, baud=args.baud or None)
     print(emu.start(), flush=True)

@@ -52,7 +52,6 @@ class Program:
             out += p.render("pen_down")
         return out
 
-
     def line_costs(self) -> list[float]:
         """Estimated seconds per line (moves at their feed, dwells), for progress ETAs."""
         p = self.profile

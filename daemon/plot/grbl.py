@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
 import os
@@ -260,10 +261,8 @@ class GrblStreamer:
             self.state = fields[0]
             for f in fields[1:]:
                 if f.startswith(("MPos:", "WPos:")):
-                    try:
+                    with contextlib.suppress(ValueError):
                         self.mpos = tuple(float(v) for v in f[5:].split(","))
-                    except ValueError:
-                        pass
         elif line.startswith("[") or line.startswith(">"):
             self.messages.append(line)
             log.info("grbl: %s", line)
@@ -291,7 +290,7 @@ class GrblStreamer:
             if left <= 0:
                 raise BannerTimeout(
                     f"no GRBL banner from {self.port.url} within {self.banner_timeout:g} s "
-                    "(expected \"Grbl 1.1...\"); check the port, the baud rate (GRBL uses "
+                    '(expected "Grbl 1.1..."); check the port, the baud rate (GRBL uses '
                     "115200) and that the controller runs GRBL 1.1"
                 )
             if not reset_sent and time.monotonic() - t0 >= min(wake_after, self.banner_timeout / 2):
@@ -455,7 +454,9 @@ class GrblStreamer:
                 cause = GrblError(f"{exc}; then the safe stop failed too: {stop_exc}")
                 raise cause from None
             raise
-        return StreamResult(acked, total, time.monotonic() - t0, self.bytes_sent, "done", self.messages)
+        return StreamResult(
+            acked, total, time.monotonic() - t0, self.bytes_sent, "done", self.messages
+        )
 
     def _wait_idle(self, control: Control, timeout: float = 3600.0) -> None:
         end = time.monotonic() + timeout

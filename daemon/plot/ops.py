@@ -9,6 +9,7 @@ machine error or the daemon shutting down ends it, always with the pen lifted.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from dataclasses import dataclass, field
@@ -109,7 +110,7 @@ def manager(job: Job) -> PlotManager:
 
 
 def _prepare(job: Job, default_profile: str):
-    from daemon.plot.pipeline import prepare
+    from daemon.plot.pipeline import input_key, prepare
 
     args = job.args
     drawing = args.get("drawing")
@@ -139,9 +140,13 @@ def _prepare(job: Job, default_profile: str):
     try:
         profile = load_profile(arg_str(args, "profile", default_profile, max_len=256))
         doc = read_json(drawing, "drawing")
-        return prepare(doc, profile, how, opts)
+        prepared = prepare(doc, profile, how, opts)
     except (DocumentError, ProfileError, OptimiseError) as exc:
         raise BadInput(str(exc)) from None
+    prepared.input_key = input_key(
+        json.dumps(drawing, sort_keys=True).encode(), profile, how, opts
+    )
+    return prepared
 
 
 # ---- export ----------------------------------------------------------------------------------
@@ -214,7 +219,9 @@ def plot(job: Job) -> Result:
         rec.status = "running"
 
     try:
-        result = plot_program(program, opts, control, on_progress, "drawing", on_connected)
+        result = plot_program(
+            program, opts, control, on_progress, "drawing", on_connected, prepared.input_key
+        )
     except Stopped as exc:
         rec.status, rec.error, rec.ended = "stopped", str(exc), time.time()
         raise Cancelled(f"plot stopped safely at line {rec.acked}: {exc}") from None

@@ -13,7 +13,9 @@ The pipeline, per layer, in box coordinates (mm):
 
 from __future__ import annotations
 
+import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +39,7 @@ class OptimiseOptions:
     order: str = "2opt"
     reverse: bool = True  # strokes may be drawn backwards
     min_gap: float = 0.2  # mm; 0 disables
-    time_limit: float = 0.8  # seconds of local search per layer
+    time_limit: float = 0.6  # seconds of local search per layer (caps huge inputs)
     lkh_runs: int = 1
 
 
@@ -224,93 +226,213 @@ def _greedy(a: np.ndarray, b: np.ndarray, home: np.ndarray, reverse: bool):
     return order, flip
 
 
-def _tour_points(a, b, order, flip, home):
-    """Entry and exit points per tour position; positions 0 and n+1 are home."""
-    ins = np.where(flip[:, None], b[order], a[order])
-    outs = np.where(flip[:, None], a[order], b[order])
-    ins = np.concatenate([home[None], ins, home[None]])
-    outs = np.concatenate([home[None], outs, home[None]])
-    return ins, outs
+class _Tour:
+    """The endpoint tour: home, (in, out) of each stroke in drawing order, home.
+
+    Pen-up edges join positions (2j, 2j + 1).  Cutting two of them and reversing the run in
+    between reverses those strokes' order *and* direction, so stroke reversal comes free with
+    2-opt.  Candidate moves come from each endpoint's k nearest endpoints (near-linear passes),
+    and a queue of endpoints whose pen-up edge changed ("don't-look bits") drives the search.
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, home: np.ndarray, order, flip, k: int):
+        n = len(a)
+        pts = np.concatenate([home[None], np.stack([a, b], axis=1).reshape(-1, 2), home[None]])
+        self.X, self.Y = pts[:, 0].tolist(), pts[:, 1].tolist()
+        kk = min(k + 1, len(pts))
+        dist, idx = cKDTree(pts).query(pts, k=kk)
+        self.nbrs, self.nd = idx[:, 1:].tolist(), dist[:, 1:].tolist()
+        T = [0]
+        for s, f in zip(order.tolist(), flip.tolist(), strict=True):
+            T += [2 + 2 * s, 1 + 2 * s] if f else [1 + 2 * s, 2 + 2 * s]
+        T.append(2 * n + 1)
+        self.T = T
+        self.m = len(T)
+        self.n = n
+        self.pos = [0] * self.m
+        self._reindex(0, self.m - 1)
+        self.gain = 0.0  # total length removed by moves so far
+
+    def _reindex(self, lo: int, hi: int) -> None:
+        T, pos = self.T, self.pos
+        for i in range(lo, hi + 1):
+            pos[T[i]] = i
+
+    def d(self, u: int, v: int) -> float:
+        return math.hypot(self.X[u] - self.X[v], self.Y[u] - self.Y[v])
+
+    def cost(self) -> float:
+        T, d = self.T, self.d
+        return sum(d(T[x], T[x + 1]) for x in range(0, self.m - 1, 2))
+
+    def two_opt(self, x: int) -> list[int]:
+        """Improve the pen-up edge at x by a 2-opt move; returns the endpoints touched.
+
+        A gaining move needs d(u, c) < d(u, v) or d(v, w) < d(u, v), so each sorted
+        neighbour list is scanned only up to d(u, v) (exact neighbour-list pruning)."""
+        T, pos, m, X, Y, hyp = self.T, self.pos, self.m, self.X, self.Y, math.hypot
+        u, v = T[x], T[x + 1]
+        duv = hyp(X[u] - X[v], Y[u] - Y[v])
+        if duv <= 1e-12:
+            return []
+        for c, duc in zip(self.nbrs[u], self.nd[u], strict=True):
+            if duc >= duv:
+                break
+            y = pos[c]  # c joins u: c must be an out-end (even position)
+            if y & 1 or y == x or y >= m - 1:
+                continue
+            w = T[y + 1]
+            delta = duc + hyp(X[v] - X[w], Y[v] - Y[w]) - duv - hyp(X[c] - X[w], Y[c] - Y[w])
+            if delta < -1e-9:
+                self._reverse(min(x, y) + 1, max(x, y))
+                self.gain -= delta
+                return [u, v, c, w]
+        for w, dvw in zip(self.nbrs[v], self.nd[v], strict=True):
+            if dvw >= duv:
+                break
+            y1 = pos[w]  # w joins v: w must be an in-end (odd position)
+            if not y1 & 1 or y1 - 1 == x:
+                continue
+            c = T[y1 - 1]
+            delta = hyp(X[u] - X[c], Y[u] - Y[c]) + dvw - duv - hyp(X[c] - X[w], Y[c] - Y[w])
+            if delta < -1e-9:
+                self._reverse(min(x, y1 - 1) + 1, max(x, y1 - 1))
+                self.gain -= delta
+                return [u, v, c, w]
+        return []
+
+    def _reverse(self, lo: int, hi: int) -> None:
+        self.T[lo : hi + 1] = self.T[lo : hi + 1][::-1]
+        self._reindex(lo, hi)
+
+    def or_opt(self, s0: int) -> list[int]:
+        """Move the run of 1-3 strokes starting at position s0 (odd) next to a neighbour."""
+        T, pos, m, X, Y, hyp = self.T, self.pos, self.m, self.X, self.Y, math.hypot
+        for length in (1, 2, 3):
+            e0 = s0 + 2 * length - 1
+            if e0 > m - 2:
+                return []
+            prev, nxt, first, last = T[s0 - 1], T[e0 + 1], T[s0], T[e0]
+            gain = (
+                hyp(X[prev] - X[first], Y[prev] - Y[first])
+                + hyp(X[last] - X[nxt], Y[last] - Y[nxt])
+                - hyp(X[prev] - X[nxt], Y[prev] - Y[nxt])
+            )
+            if gain <= 1e-9:
+                continue
+            best = None
+            for end in (first, last):
+                for c, dc in zip(self.nbrs[end], self.nd[end], strict=True):
+                    if dc >= gain:  # the new edge to c alone would eat the gain
+                        break
+                    y = pos[c]
+                    kx = y - 1 if y & 1 else y  # the pen-up edge (kx, kx + 1) touching c
+                    if kx >= m - 1 or s0 - 1 <= kx <= e0:
+                        continue
+                    p, q = T[kx], T[kx + 1]
+                    base = hyp(X[p] - X[q], Y[p] - Y[q])
+                    fwd = (
+                        hyp(X[p] - X[first], Y[p] - Y[first])
+                        + hyp(X[last] - X[q], Y[last] - Y[q])
+                        - base
+                    )
+                    rev = (
+                        hyp(X[p] - X[last], Y[p] - Y[last])
+                        + hyp(X[first] - X[q], Y[first] - Y[q])
+                        - base
+                    )
+                    cost, r = (fwd, False) if fwd <= rev else (rev, True)
+                    if gain - cost > 1e-9 and (best is None or cost < best[0]):
+                        best = (cost, kx, r, p, q)
+            if best is None:
+                continue
+            cost, kx, r, p, q = best
+            self.gain += gain - cost
+            seg = T[s0 : e0 + 1]
+            if r:
+                seg.reverse()
+            if kx < s0:
+                T[kx + 1 : e0 + 1] = seg + T[kx + 1 : s0]
+                self._reindex(kx + 1, e0)
+            else:
+                T[s0 : kx + 1] = T[e0 + 1 : kx + 1] + seg
+                self._reindex(s0, kx)
+            return [prev, nxt, first, last, p, q]
+        return []
+
+    def optimise(self, queue: deque, deadline: float) -> None:
+        queued = [False] * self.m
+        for u in queue:
+            queued[u] = True
+        pos = self.pos
+        steps = 0
+        while queue:
+            steps += 1
+            if steps % 256 == 0 and time.perf_counter() > deadline:
+                return
+            u = queue.popleft()
+            queued[u] = False
+            x = pos[u] - (pos[u] & 1)  # u's pen-up edge starts here
+            touched = self.two_opt(x) if x < self.m - 1 else []
+            if not touched:
+                y = pos[u]
+                s0 = y if y & 1 else y - 1  # u's stroke starts here
+                if 1 <= s0 <= self.m - 3:
+                    touched = self.or_opt(s0)
+            for e in touched:
+                for f in (e, self.T[pos[e] ^ 1] if 0 < pos[e] < self.m - 1 else e):
+                    if not queued[f]:
+                        queued[f] = True
+                        queue.append(f)
+            if touched and not queued[u]:
+                queued[u] = True
+                queue.append(u)
+
+    def double_bridge(self, rng: np.random.Generator, window: int) -> list[int]:
+        """A random local double-bridge kick: segments B and C between three cuts swap."""
+        n = self.n
+        w = min(window, n)
+        start = int(rng.integers(0, n - w + 1))
+        c1, c2, c3 = sorted(rng.choice(np.arange(start, start + w + 1), 3, replace=False).tolist())
+        c1, c2, c3 = 2 * c1, 2 * c2, 2 * c3  # cut after pair index -> even position
+        T, d = self.T, self.d
+        before = d(T[c1], T[c1 + 1]) + d(T[c2], T[c2 + 1]) + d(T[c3], T[c3 + 1])
+        after = d(T[c1], T[c2 + 1]) + d(T[c3], T[c1 + 1]) + d(T[c2], T[c3 + 1])
+        self.gain += before - after
+        T[c1 + 1 : c3 + 1] = T[c2 + 1 : c3 + 1] + T[c1 + 1 : c2 + 1]
+        self._reindex(c1 + 1, c3)
+        return [T[c1], T[c1 + 1], T[c3], T[c3 + 1], T[c1 + c3 - c2], T[c1 + c3 - c2 + 1]]
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        T = self.T
+        order = np.array([(T[2 * j + 1] - 1) // 2 for j in range(self.n)], dtype=np.int64)
+        flip = np.array([T[2 * j + 1] % 2 == 0 for j in range(self.n)], dtype=bool)
+        return order, flip
 
 
-def _dist(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    d = p - q
-    return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
-
-
-def _two_opt_sweep(ins, outs, order, flip, deadline: float, reverse: bool) -> float:
-    """One pass of best-improvement 2-opt per start position; reversing a run flips its strokes."""
-    n = len(order)
-    gained = 0.0
-    for i in range(1, n + 1):
+def _local_search(a, b, home, order, flip, deadline: float, kicks: int | None = None, k: int = 6):
+    """Local search to a 2-opt/Or-opt optimum, then iterated local search with double-bridge
+    kicks (kept when they shorten the tour).  The kick count is fixed, not timed, so the same
+    drawing always gives the same order; ``deadline`` only caps huge inputs."""
+    tour = _Tour(a, b, home, order, flip, k)
+    tour.optimise(deque(tour.T), deadline)
+    n = len(a)
+    if n < 8:
+        return tour.result()
+    rng = np.random.default_rng(0)
+    kicks = min(2 * n, 1500) if kicks is None else kicks
+    for _ in range(kicks):
         if time.perf_counter() > deadline:
             break
-        lo = i if reverse else i + 1  # without reversal a run of one cannot flip
-        if lo > n:
-            continue
-        j = np.arange(lo, n + 1)
-        base = _dist(outs[i - 1], ins[i]) + _dist(outs[j], ins[j + 1])
-        new = _dist(outs[i - 1], outs[j]) + _dist(ins[i], ins[j + 1])
-        gain = base - new
-        k = int(np.argmax(gain))
-        if gain[k] > 1e-9:
-            jj = int(j[k])
-            if not reverse and jj > i:
-                continue  # a reversal would draw strokes backwards
-            ins[i : jj + 1], outs[i : jj + 1] = outs[i : jj + 1][::-1].copy(), ins[i : jj + 1][::-1].copy()
-            order[i - 1 : jj] = order[i - 1 : jj][::-1].copy()
-            flip[i - 1 : jj] = ~flip[i - 1 : jj][::-1]
-            gained += float(gain[k])
-    return gained
-
-
-def _or_opt_sweep(ins, outs, order, flip, deadline: float, reverse: bool) -> float:
-    """Move runs of 1-3 strokes elsewhere in the tour (reversed if that is shorter)."""
-    n = len(order)
-    gained = 0.0
-    for length in (1, 2, 3):
-        i = 1
-        while i + length - 1 <= n:
-            if time.perf_counter() > deadline:
-                return gained
-            e = i + length - 1
-            removal = (
-                _dist(outs[i - 1], ins[i]) + _dist(outs[e], ins[e + 1]) - _dist(outs[i - 1], ins[e + 1])
-            )
-            if removal <= 1e-9:
-                i += 1
-                continue
-            k = np.concatenate([np.arange(0, i - 1), np.arange(e + 1, n + 1)])
-            if len(k) == 0:
-                break
-            base = _dist(outs[k], ins[k + 1])
-            fwd = _dist(outs[k], ins[i]) + _dist(outs[e], ins[k + 1]) - base
-            best_k, best_c, rev = int(k[np.argmin(fwd)]), float(fwd.min()), False
-            if reverse:
-                bwd = _dist(outs[k], outs[e]) + _dist(ins[i], ins[k + 1]) - base
-                if float(bwd.min()) < best_c:
-                    best_k, best_c, rev = int(k[np.argmin(bwd)]), float(bwd.min()), True
-            if removal - best_c > 1e-9:
-                seg = np.arange(i, e + 1)
-                rest = np.concatenate([np.arange(0, i), np.arange(e + 1, n + 2)])
-                cut = int(np.searchsorted(rest, best_k)) + 1  # insert after position best_k
-                moved = seg[::-1] if rev else seg
-                new_pos = np.concatenate([rest[:cut], moved, rest[cut:]])
-                new_ins, new_outs = ins[new_pos].copy(), outs[new_pos].copy()
-                if rev:
-                    lo = cut
-                    hi = cut + length
-                    new_ins[lo:hi], new_outs[lo:hi] = outs[moved].copy(), ins[moved].copy()
-                ins[:], outs[:] = new_ins, new_outs
-                inner = new_pos[1:-1] - 1
-                f = flip[inner].copy()
-                if rev:
-                    f[cut - 1 : cut - 1 + length] = ~f[cut - 1 : cut - 1 + length]
-                order[:], flip[:] = order[inner].copy(), f
-                gained += removal - best_c
-            else:
-                i += 1
-    return gained
+        saved, gain = tour.T.copy(), tour.gain
+        touched = tour.double_bridge(rng, window=30)
+        tour.optimise(deque(touched), deadline)
+        if tour.gain <= gain + 1e-9:  # no shorter: undo the kick and what followed it
+            tour.T, tour.gain = saved, gain
+            inv = np.empty(tour.m, dtype=np.int64)
+            inv[np.asarray(saved)] = np.arange(tour.m)
+            tour.pos = inv.tolist()
+    return tour.result()
 
 
 def _lkh(a: np.ndarray, b: np.ndarray, home: np.ndarray, runs: int):
@@ -324,7 +446,8 @@ def _lkh(a: np.ndarray, b: np.ndarray, home: np.ndarray, runs: int):
         ) from None
     n = len(a)
     nodes = np.concatenate([home[None], np.stack([a, b], axis=1).reshape(-1, 2)])
-    d = _dist(nodes[:, None, :], nodes[None, :, :])
+    diff = nodes[:, None, :] - nodes[None, :, :]
+    d = np.hypot(diff[..., 0], diff[..., 1])
     maxd = max(float(d.max()), 1e-9)
     scale = 1e5 / maxd
     big = int(min(2e8, (n + 2) * 1e5))
@@ -368,15 +491,13 @@ def order_strokes(
         order, flip = _lkh(a, b, home, lkh_runs)
     else:
         order, flip = _greedy(a, b, home, reverse)
-        if method == "2opt" and n > 1:
+        if method == "2opt" and n > 1 and reverse:
             deadline = time.perf_counter() + time_limit
-            ins, outs = _tour_points(a, b, order, flip, home)
-            while time.perf_counter() < deadline:
-                g = _two_opt_sweep(ins, outs, order, flip, deadline, reverse)
-                g += _or_opt_sweep(ins, outs, order, flip, deadline, reverse)
-                if g <= 1e-6:
-                    break
-    return [strokes[s][::-1].copy() if f else strokes[s].copy() for s, f in zip(order, flip, strict=True)]
+            order, flip = _local_search(a, b, home, order, flip, deadline)
+    return [
+        strokes[s][::-1].copy() if f else strokes[s].copy()
+        for s, f in zip(order, flip, strict=True)
+    ]
 
 
 # ---- 5. bridge -----------------------------------------------------------------------------

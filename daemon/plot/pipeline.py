@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -24,6 +26,7 @@ class Prepared:
     after: Stats
     optimise_s: float
     home: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    input_key: str = ""  # set by callers that know the input bytes (see input_key())
 
     def program(self) -> Program:
         return write_gcode(self.placed, self.profile, meta={"stats": self.after.as_dict()})
@@ -53,3 +56,16 @@ def prepare(
     optimised = optimise_document(placed, home, opts)
     dt = time.perf_counter() - t0
     return Prepared(profile, optimised, before, compute_stats(optimised, profile, home), dt, home)
+
+
+def input_key(data: bytes, profile: Profile, placement: Placement, opts: OptimiseOptions) -> str:
+    """A hash of everything a program is made from, to recognise the same job on resume."""
+    prof = asdict(profile)
+    prof.pop("source", None)
+    blob = {
+        "data": hashlib.sha256(data).hexdigest(),
+        "profile": prof,
+        "placement": asdict(placement),
+        "options": asdict(opts),
+    }
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()

@@ -50,7 +50,9 @@ def place(doc: Document, profile: Profile, how: Placement = Placement()) -> Docu
         placed = _fit(placed, np.array([x0, y0]), np.array([x1, y1]), profile.box, margin)
     elif not doc.physical:
         # A raster drawing has no size of its own: its whole page fills the box.
-        placed = _fit(placed, np.zeros(2), np.array([placed.width, placed.height]), profile.box, margin)
+        placed = _fit(
+            placed, np.zeros(2), np.array([placed.width, placed.height]), profile.box, margin
+        )
     else:
         placed = placed.transformed(1.0, margin, margin) if margin else placed
     if how.offset != (0.0, 0.0):

@@ -30,7 +30,9 @@ def read_path(path: str | Path, tolerance: float = 0.05) -> Document:
         raise DocumentError(f"{p} is a folder; give a graph JSON, SVG or G-code file")
     size = p.stat().st_size
     if size > MAX_INPUT_BYTES:
-        raise DocumentError(f"{p} is {size / 1e6:.0f} MB; the limit is {MAX_INPUT_BYTES // 10**6} MB")
+        raise DocumentError(
+            f"{p} is {size / 1e6:.0f} MB; the limit is {MAX_INPUT_BYTES // 10**6} MB"
+        )
     return read_bytes(p.read_bytes(), name=str(p), tolerance=tolerance)
 
 
@@ -69,7 +71,7 @@ def read_json(obj: Any, name: str = "input") -> Document:
     if "vertices" in obj or "strokes" in obj:
         return _read_graph(obj, name)
     raise DocumentError(
-        f"{name}: JSON without \"vertices\"/\"edges\"/\"strokes\" or \"layers\"; expected the "
+        f'{name}: JSON without "vertices"/"edges"/"strokes" or "layers"; expected the '
         'vectoriser\'s graph {"width", "height", "vertices", "edges", "strokes"}'
     )
 
@@ -112,7 +114,9 @@ def _read_graph(obj: dict, name: str) -> Document:
         if s and all(isinstance(v, int) and not isinstance(v, bool) for v in s):
             idx = np.asarray(s, dtype=np.int64)
             if idx.min() < 0 or idx.max() >= len(verts):
-                raise DocumentError(f"{name}: stroke {i} refers to a vertex outside 0..{len(verts) - 1}")
+                raise DocumentError(
+                    f"{name}: stroke {i} refers to a vertex outside 0..{len(verts) - 1}"
+                )
             strokes.append(verts[idx])
         else:
             strokes.append(_points(s, f"{name}: stroke {i}"))

@@ -19,7 +19,7 @@ def _path_data(points, fmt) -> list[str]:
     words += [f"L{fmt(x)},{fmt(y)}" for x, y in points[1:]]
     lines, cur = [], ""
     for w in words:
-        if cur and len(cur) + 1 + len(w) > WRAP - 4:
+        if cur and len(cur) + 1 + len(w) > WRAP - 13:  # room for `<path d="` and `"/>`
             lines.append(cur)
             cur = w
         else:
@@ -42,13 +42,10 @@ def write_svg(placed: Document, profile: Profile) -> str:
         f"<!-- DHI, profile {profile.name}: 1 user unit = 1 mm -->",
     ]
     for i, layer in enumerate(placed.layers, 1):
-        out.append(
-            f'<g id="layer{i}" inkscape:groupmode="layer" inkscape:label={quoteattr(layer.name)}'
-        )
-        out.append(
-            f'   fill="none" stroke={quoteattr(str(stroke))} stroke-width="{width}"'
-            ' stroke-linecap="round" stroke-linejoin="round">'
-        )
+        out.append(f'<g id="layer{i}" inkscape:groupmode="layer"')
+        out.append(f"   inkscape:label={quoteattr(layer.name[:60])}")
+        out.append(f'   fill="none" stroke={quoteattr(str(stroke)[:40])} stroke-width="{width}"')
+        out.append('   stroke-linecap="round" stroke-linejoin="round">')
         for s in layer.strokes:
             d = _path_data(s, f)
             if len(d) == 1:

@@ -36,8 +36,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy import ndimage
-from scipy.spatial import Delaunay, QhullError, cKDTree
+from scipy.spatial import cKDTree
 
 STEP = 0.5  # integration step along and across the rectangle, px
 CHUNK_SAMPLES = 1 << 21  # bound the memory of one batch of rectangle samples
@@ -200,45 +199,16 @@ def all_pairs(n: int) -> np.ndarray:
     return np.stack([i, j], axis=1).astype(np.int64)
 
 
-def candidate_pairs(
-    points: np.ndarray,
-    vertex_labels: np.ndarray,
-    p_edge: np.ndarray,
-    edge_threshold: float = 0.5,
-    reach: int = 2,
-) -> np.ndarray:
-    """Island pairs that may be edges: both touch one edge-mask component, or Delaunay
-    neighbours. ``vertex_labels`` is the island image (k + 1 on vertex k's island)."""
-    n = len(points)
-    if n < 2:
-        return np.zeros((0, 2), np.int64)
-    pairs: set[tuple[int, int]] = set()
-    edge_bin = (p_edge > edge_threshold) & (vertex_labels == 0)
-    comps, n_comp = ndimage.label(edge_bin, structure=np.ones((3, 3)))
-    if n_comp:
-        kernel = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
-        grown = cv2.dilate(vertex_labels.astype(np.float32), kernel).astype(np.int64)
-        touch = (grown > 0) & (comps > 0)
-        links = np.unique(np.stack([grown[touch] - 1, comps[touch]], axis=1), axis=0)
-        order = np.argsort(links[:, 1], kind="stable")
-        links = links[order]
-        splits = np.flatnonzero(np.diff(links[:, 1])) + 1
-        for group in np.split(links[:, 0], splits):
-            g = np.unique(group)
-            for a in range(len(g)):
-                for b in range(a + 1, len(g)):
-                    pairs.add((int(g[a]), int(g[b])))
-    if n >= 3:
-        try:
-            tri = Delaunay(np.asarray(points, np.float64))
-            for simplex in tri.simplices:
-                a, b, c = sorted(int(v) for v in simplex)
-                pairs.update(((a, b), (a, c), (b, c)))
-        except QhullError:  # all vertices collinear: every pair is a neighbour pair
-            pairs.update(map(tuple, all_pairs(n).tolist()))
-    else:
-        pairs.add((0, 1))
-    return np.asarray(sorted(pairs), np.int64).reshape(-1, 2)
+def near_pairs(points: np.ndarray, radii: np.ndarray, slack: float) -> set[tuple[int, int]]:
+    """Island pairs whose islands (nearly) touch: centre distance ≤ r_u + r_v + slack."""
+    if len(points) < 2:
+        return set()
+    reach = 2 * float(np.max(radii, initial=0.0)) + slack
+    out = set()
+    for a, b in cKDTree(np.asarray(points, np.float64)).query_pairs(reach):
+        if np.hypot(*(points[a] - points[b])) <= radii[a] + radii[b] + slack:
+            out.add((min(a, b), max(a, b)))
+    return out
 
 
 def blocked_pairs(points: np.ndarray, pairs: np.ndarray, rho: float) -> np.ndarray:
@@ -368,29 +338,29 @@ def infer_edges(
         return EdgeResult([], [[] for _ in range(prm.i_max + 1)])
     n_isl = n if n_islands is None else n_islands
     links = chain_links or set()
-    if prm.naive:
-        pairs = all_pairs(n)
-    else:
-        pairs = candidate_pairs(pts[:n_isl], vertex_labels, p_edge)
-        if links:
-            pairs = np.concatenate([pairs, np.asarray(sorted(links), np.int64)])
-    n_candidates = len(pairs)
     rho = max(1.5, pen_width / 2)
     corridor = pen_width / 2 + 2.0
-    # A chain vertex pairs only with its trace neighbours; those links follow the ink by
-    # construction, so the geometric rules are for island pairs only.
-    involves_chain = pairs.max(axis=1) >= n_isl
-    linked = np.array([(int(a), int(b)) in links for a, b in pairs[involves_chain]], bool)
-    chain_ok = np.zeros(len(pairs), bool)
-    chain_ok[np.flatnonzero(involves_chain)[linked]] = True
-    island_pair = ~involves_chain
-    island_pair[island_pair] = ~blocked_pairs(pts, pairs[island_pair], rho)
-    pairs = pairs[island_pair | chain_ok]
-    is_link = chain_ok[island_pair | chain_ok]
+    near = near_pairs(pts[:n_isl], radii[:n_isl], max(prm.max_gap, pen_width / 2))
+    admissible = links | near
+    if prm.naive:
+        pairs = all_pairs(n)  # the seed's baseline: the response of every pair
+    else:
+        pairs = np.asarray(sorted(admissible), np.int64).reshape(-1, 2)
+    n_candidates = len(pairs)
     eta, gap = edge_response(p_edge, p_vertex, pts, radii, pairs, prm.beta, ink)
-    # Neither a low response nor a run over paper ever becomes an edge: drop them once, on
-    # both paths alike.
-    keep = (eta > prm.eta_floor) & (is_link | (gap <= max(prm.max_gap, pen_width / 2)))
+    # A pair is admissible when a traced piece of the edge mask joins its two vertices
+    # (consecutive along the trace) or when their islands (nearly) touch. Traced links
+    # follow the ink by construction; a touching pair must not cross paper or pass over a
+    # third vertex. Pairs at or below the response floor never become edges. All of this is
+    # decided once, on the naive and the pruned path alike.
+    is_link = np.array([(int(a), int(b)) in links for a, b in pairs], bool)
+    is_near = np.array([(int(a), int(b)) in near for a, b in pairs], bool) & ~is_link
+    ok_near = is_near.copy()
+    if is_near.any():
+        ok_near[is_near] = ~blocked_pairs(pts, pairs[is_near], rho) & (
+            gap[is_near] <= max(prm.max_gap, pen_width / 2)
+        )
+    keep = (is_link | ok_near) & (eta > prm.eta_floor)
     pairs, eta = pairs[keep], eta[keep]
     m = len(pairs)
     tau = np.full(m, prm.tau)

@@ -21,7 +21,7 @@ from skimage.morphology import skeletonize
 
 from daemon.plot.strokes import graph_to_strokes
 from daemon.vector.edges import EdgeParams, infer_edges
-from daemon.vector.vertices import Vertices, chain_vertices, find_vertices, island_radii
+from daemon.vector.vertices import chain_vertices, find_vertices, island_radii
 
 MIN_SIDE = 8
 MAX_PIXELS = 4096 * 4096
@@ -75,7 +75,9 @@ class VectorGraph:
             "height": self.height,
             "vertices": [[round(float(x), 3), round(float(y), 3)] for x, y in self.vertices],
             "edges": [[int(a), int(b)] for a, b in self.edges],
-            "strokes": [[[round(float(x), 3), round(float(y), 3)] for x, y in s] for s in self.strokes],
+            "strokes": [
+                [[round(float(x), 3), round(float(y), 3)] for x, y in s] for s in self.strokes
+            ],
         }
 
 
@@ -187,7 +189,9 @@ def classical_masks(ink: np.ndarray, pen_width: float) -> np.ndarray:
     return np.stack([~(edge | vertex), edge, vertex]).astype(np.float32)
 
 
-def _segment(gray: np.ndarray, ink: np.ndarray, pen_width: float, segmenter: Any) -> tuple[np.ndarray, str]:
+def _segment(
+    gray: np.ndarray, ink: np.ndarray, pen_width: float, segmenter: Any
+) -> tuple[np.ndarray, str]:
     if segmenter == "classical":
         return classical_masks(ink, pen_width), "classical"
     if segmenter == "auto":
@@ -241,10 +245,9 @@ def vectorise_masks(
     p_edge, p_vertex = probs[1], probs[2]
 
     say(0.3, "vertices")
-    verts = find_vertices(p_vertex, prm.vertex_threshold)
-    chain = chain_vertices(
-        p_edge, verts, prm.curve_tolerance, prm.edge_threshold, pen_width=pen
-    )
+    # The label convention (training.lines.labels): vertex discs of radius pen/2 + 2.
+    verts = find_vertices(p_vertex, prm.vertex_threshold, expected_radius=pen / 2 + 2)
+    chain = chain_vertices(p_edge, verts, prm.curve_tolerance, prm.edge_threshold, pen_width=pen, ink=ink)
     points = np.concatenate([verts.points, chain.points]).astype(np.float32)
     radii = np.concatenate([island_radii(verts), np.zeros(len(chain.points))])
     timings["vertices"] = time.perf_counter() - t0
@@ -278,7 +281,10 @@ def vectorise_masks(
         new_index = np.cumsum(used) - 1
         points = points[used]
         er.edges = [(int(new_index[a]), int(new_index[b])) for a, b in er.edges]
-        er.history = [[(int(new_index[a]), int(new_index[b])) for a, b in h if used[a] and used[b]] for h in er.history]
+        er.history = [
+            [(int(new_index[a]), int(new_index[b])) for a, b in h if used[a] and used[b]]
+            for h in er.history
+        ]
 
     t2 = time.perf_counter()
     say(0.95, "strokes")

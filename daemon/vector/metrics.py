@@ -160,3 +160,75 @@ def dhi_drawing(graph) -> Drawing:  # noqa: ANN001 - a daemon.vector.graph.Vecto
         graph_curves(graph.vertices, graph.edges),
         len(graph.strokes),
     )
+
+
+# ---- gap statistics (thesis Eq. 3.7, Fig. 3.4) ----------------------------------------------
+
+
+def sample_gap(sample, beta: float) -> tuple[float, float] | None:  # noqa: ANN001 - LineSample
+    """(τ̂(β), γ̂(β)) of one drawing from its ground-truth masks, or None without edges.
+
+    τ̂ is the m-th largest η over all vertex pairs (m = number of edges); γ̂ = τ̂ minus the
+    mean η over all pairs (Eq. 3.7). Vertex discs count near the pair's ends, as in Eq. 3.5.
+    """
+    from daemon.vector.edges import all_pairs, edge_response
+
+    n, m = len(sample.vertices), len(sample.edges)
+    if m == 0 or n < 2:
+        return None
+    lab = sample.labels
+    p_edge, p_vertex = (lab == 1).astype(np.float32), (lab == 2).astype(np.float32)
+    radii = np.full(n, 0.5 * sample.pen_width + 2.0)  # the label generator's disc radius
+    eta, _ = edge_response(p_edge, p_vertex, sample.vertices, radii, all_pairs(n), beta)
+    ordered = np.sort(eta)[::-1]
+    tau_hat = float(ordered[min(m, len(ordered)) - 1])
+    return tau_hat, tau_hat - float(eta.mean())
+
+
+def gap_statistics(
+    count: int, betas: list[float], size: int = 256, progress: bool = False
+) -> dict[float, tuple[np.ndarray, np.ndarray]]:
+    """τ̂(β) and γ̂(β) over ``count`` held-out drawings (the sources taken in turn)."""
+    from tqdm import tqdm
+
+    from training.lines.sample import SOURCES, make_sample
+
+    out: dict[float, tuple[list[float], list[float]]] = {b: ([], []) for b in betas}
+    for k in tqdm(range(count), unit="drawing", disable=not progress):
+        sample = make_sample(SOURCES[k % len(SOURCES)], "test", k // len(SOURCES), size=size)
+        for b in betas:
+            g = sample_gap(sample, b)
+            if g is not None:
+                out[b][0].append(g[0])
+                out[b][1].append(g[1])
+    return {b: (np.asarray(t), np.asarray(g)) for b, (t, g) in out.items()}
+
+
+def plot_gap_histograms(stats: dict[float, tuple[np.ndarray, np.ndarray]], path) -> object:  # noqa: ANN001
+    """Fig. 3.4: log-scale histograms of τ̂(β) and γ̂(β)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    bins = np.linspace(-0.2, 1.0, 49)
+    for beta, (tau_hat, gamma_hat) in stats.items():
+        axes[0].hist(tau_hat, bins=bins, histtype="step", lw=1.5, label=f"β = {beta:g}")
+        axes[1].hist(gamma_hat, bins=bins, histtype="step", lw=1.5, label=f"β = {beta:g}")
+    for ax, name in zip(axes, ("threshold τ̂(β)", "gap γ̂(β)"), strict=True):
+        ax.set_yscale("log")
+        ax.set_xlabel(name)
+        ax.set_ylabel("drawings")
+        ax.axvline(0, color="0.6", lw=0.8)
+        ax.legend(frameon=False)
+    n = len(next(iter(stats.values()))[0]) if stats else 0
+    fig.suptitle(f"Eq. 3.7 on {n} held-out drawings (ground-truth masks)")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

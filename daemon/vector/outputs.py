@@ -44,9 +44,7 @@ def bezier_path(stroke: np.ndarray, offset: float = 0.5) -> str:
     for k in range(1, len(ext) - 2):
         p0, p1, p2, p3 = ext[k - 1], ext[k], ext[k + 1], ext[k + 2]
         c1, c2 = p1 + (p2 - p0) / 6, p2 - (p3 - p1) / 6
-        parts.append(
-            f"C{c1[0]:.2f} {c1[1]:.2f} {c2[0]:.2f} {c2[1]:.2f} {p2[0]:.2f} {p2[1]:.2f}"
-        )
+        parts.append(f"C{c1[0]:.2f} {c1[1]:.2f} {c2[0]:.2f} {c2[1]:.2f} {p2[0]:.2f} {p2[1]:.2f}")
     return "".join(parts)
 
 
@@ -90,7 +88,9 @@ def masks_image(masks: np.ndarray) -> np.ndarray:
     return (np.stack([m[2], m[1], m[0]], axis=2) * 255 + 0.5).astype(np.uint8)
 
 
-def overlay_image(gray: np.ndarray, vertices: np.ndarray, edges: list[tuple[int, int]]) -> np.ndarray:
+def overlay_image(
+    gray: np.ndarray, vertices: np.ndarray, edges: list[tuple[int, int]]
+) -> np.ndarray:
     """The drawing faded, the edges in red and the vertices in blue, at 2x for legibility."""
     scale = 2
     base = (255 - (255 - gray.astype(np.float32)) * 0.35).astype(np.uint8)
@@ -100,13 +100,19 @@ def overlay_image(gray: np.ndarray, vertices: np.ndarray, edges: list[tuple[int,
 
     def px(p: np.ndarray) -> tuple[int, int]:
         # Pixel centre (x, y) maps to ((x + 0.5) * scale - 0.5) in the upscaled image.
-        return (int(round(((p[0] + 0.5) * scale - 0.5) * (1 << shift))),
-                int(round(((p[1] + 0.5) * scale - 0.5) * (1 << shift))))
+        return (
+            int(round(((p[0] + 0.5) * scale - 0.5) * (1 << shift))),
+            int(round(((p[1] + 0.5) * scale - 0.5) * (1 << shift))),
+        )
 
     del k
     for a, b in edges:
         cv2.line(img, px(vertices[a]), px(vertices[b]), (220, 30, 30), 2, cv2.LINE_AA, shift)
-    degree = np.bincount(np.asarray(edges, np.int64).ravel(), minlength=len(vertices)) if edges else np.zeros(len(vertices), int)
+    degree = (
+        np.bincount(np.asarray(edges, np.int64).ravel(), minlength=len(vertices))
+        if edges
+        else np.zeros(len(vertices), int)
+    )
     for v, d in zip(vertices, degree, strict=True):
         colour = (30, 60, 230) if d != 2 else (150, 60, 200)
         cv2.circle(img, px(v), (3 if d != 2 else 2) << shift, colour, -1, cv2.LINE_AA, shift)
@@ -119,3 +125,55 @@ def write_overlay(path: str | Path, gray: np.ndarray, graph: Any) -> Path:
 
 def write_masks(path: str | Path, masks: np.ndarray) -> Path:
     return save_png(path, masks_image(masks))
+
+
+# ---- Fig. 3.9: the feedback loop at work ----------------------------------------------------
+
+
+def feedback_figure(path: Path, count: int = 6, size: int = 256, masks: str = "auto"):
+    """Rows: input, naive (i = 0), i = 5, i = 10 reconstructions of held-out drawings.
+
+    Masks come from the U-Net when its weights are installed (``masks="auto"``), else from
+    the ground truth; the figure's title says which. Returns (path, which masks).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from daemon.vector.edges import render_graph
+    from daemon.vector.graph import (
+        VectorParams,
+        default_segmenter,
+        masks_from_labels,
+        vectorise_masks,
+    )
+    from training.lines.sample import SOURCES, make_sample
+
+    seg = default_segmenter() if masks == "auto" else None
+    used = "U-Net (seg)" if seg is not None else "ground truth"
+    fig, axes = plt.subplots(4, count, figsize=(1.7 * count, 7.0), squeeze=False)
+    for c in range(count):
+        s = make_sample(SOURCES[c % 3], "test", c // 3, size=size, pen_width=size / 96)
+        probs = seg.predict(s.image) if seg is not None else masks_from_labels(s.labels)
+        g = vectorise_masks(s.image, probs, VectorParams(i_max=10))
+        rows = [s.image]
+        for i in (0, 5, 10):
+            drawn = render_graph(
+                g.vertices, g.history[min(i, len(g.history) - 1)], s.image.shape, g.pen_width
+            )
+            rows.append((255 - 255 * drawn).astype(np.uint8))
+        for r, img in enumerate(rows):
+            ax = axes[r][c]
+            ax.imshow(img, cmap="gray", vmin=0, vmax=255)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c == 0:
+                ax.set_ylabel(("input", "i = 0 (naive)", "i = 5", "i = 10")[r])
+    fig.suptitle(f"Feedback loop (Eqs 3.8-3.9), masks from {used}")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path, used

@@ -41,8 +41,6 @@ class Segmenter:
     @classmethod
     def load(cls, name: str = "seg", weights_dir: Path | None = None) -> Segmenter:
         """Load shipped weights by name (sha256 checked) and record the model's status."""
-        import hashlib
-
         from daemon.models.seg_unet import NetConfigError, NetSpec, SegUNet, fuse_batchnorm
 
         try:
@@ -56,7 +54,7 @@ class Segmenter:
             raise WeightsError(f"segmentation model {name!r} cannot be used: {reason}") from None
         model.eval()
         fuse_batchnorm(model)
-        sha = card.get("sha256") or hashlib.sha256(repr(sorted(state)).encode()).hexdigest()
+        sha = card.get("sha256")
         record(ModelStatus(name, card.get("variant", "fp16"), sha, True, "", card))
         return cls(model=model, spec=spec, card=card, name=name)
 

@@ -49,13 +49,15 @@ def find_vertices(
     p_vertex: np.ndarray,
     threshold: float = 0.5,
     min_area: int = 2,
-    core_fraction: float = 0.5,
+    core_fraction: float = 0.75,
+    expected_radius: float | None = None,
 ) -> Vertices:
     """Vertices of a vertex-probability map (H x W float in [0, 1]).
 
     Islands are the 8-connected components of ``p_vertex > threshold`` with at least
     ``min_area`` pixels; each yields one vertex at its ``p``-weighted centroid, or several when
-    it has a waist (see the module docstring).
+    it is over 1.5x the area of one vertex's disc (``expected_radius``, else the median
+    island) and has a waist (see the module docstring).
     """
     prob = np.asarray(p_vertex, dtype=np.float32)
     binary = prob > threshold
@@ -65,10 +67,12 @@ def find_vertices(
     areas = np.bincount(islands.ravel(), minlength=n + 1)
     labels = np.zeros(prob.shape, np.int32)
     next_label = 1
-    # Islands much larger than the typical one are the ones that may hold several vertices.
-    typical = (
-        float(np.median(areas[1:][areas[1:] >= min_area])) if (areas[1:] >= min_area).any() else 0
-    )
+    # Islands much larger than one vertex's disc (or than the typical island) may hold several.
+    if expected_radius:
+        typical = np.pi * expected_radius**2
+    else:
+        sizes = areas[1:][areas[1:] >= min_area]
+        typical = float(np.median(sizes)) if len(sizes) else 0.0
     slices = ndimage.find_objects(islands)
     for k, sl in enumerate(slices, start=1):
         if sl is None or areas[k] < min_area:
@@ -117,7 +121,10 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
     # counting neighbours instead would take every staircase step for a junction.
     pad = np.pad(sk, 1).astype(np.int8)
     h, w = sk.shape
-    ring = [pad[r : r + h, c : c + w] for r, c in ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0))]
+    ring = [
+        pad[r : r + h, c : c + w]
+        for r, c in ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0))
+    ]
     runs = sum(((ring[k] == 0) & (ring[(k + 1) % 8] == 1)).astype(np.int8) for k in range(8))
     branch = sk & (runs >= 3)
     node_lab, n_nodes = ndimage.label(branch, structure=np.ones((3, 3)))
@@ -183,7 +190,7 @@ class Chains:
     """Degree-2 chain vertices and the pairs they may form (their trace neighbours)."""
 
     points: np.ndarray  # (K, 2) float32 (x, y); vertex index = number of islands + k
-    links: set[tuple[int, int]]  # admissible pairs (i < j) that involve a chain vertex
+    links: set[tuple[int, int]]  # consecutive vertices (i < j) along each traced piece
 
 
 def chain_vertices(
@@ -193,21 +200,30 @@ def chain_vertices(
     edge_threshold: float = 0.5,
     min_gap: float = 2.0,
     pen_width: float = 1.0,
+    ink: np.ndarray | None = None,
 ) -> Chains:
     """Degree-2 vertices that let straight pair tests follow curved ink.
 
     Curvature-driven placement on the traced edge mask: thin each edge-mask piece between
     vertex islands to its centreline, simplify that polyline to ``tolerance`` px
     (Douglas-Peucker), and add its corners as vertices. A piece end that no island covers
-    (a stroke end the vertex mask missed) becomes a vertex too. A chain vertex may only pair
+    (a stroke end the vertex mask missed) becomes a vertex too. The traced support is the
+    edge mask together with the ink ``ink`` when given. A chain vertex may only pair
     with its neighbours along the trace (another chain vertex, or the island where the trace
     ends): that is what keeps chords and cross-links between chains out of the graph.
     """
     n_isl = len(vertices)
     empty = Chains(np.zeros((0, 2), np.float32), set())
     islands = vertices.labels > 0
-    grown = cv2.dilate(islands.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    edge_bin = (p_edge > edge_threshold) & ~grown
+    # Cut the ink well clear of each island: at a sharp corner the ink bulges past the
+    # vertex disc, and a trace that slipped round the disc would join two edges in one.
+    grow = 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+    grown = cv2.dilate(islands.astype(np.uint8), kernel) > 0
+    # Trace the edge mask and the ink together: where the segmenter under-responds on real
+    # ink, the trace still offers the pair, and the feedback loop can then accept it.
+    support = p_edge > edge_threshold if ink is None else (p_edge > edge_threshold) | ink
+    edge_bin = support & ~grown
     if not edge_bin.any():
         return empty
     skeleton = skeletonize(edge_bin)
@@ -218,10 +234,10 @@ def chain_vertices(
         near_island = np.full(islands.shape, np.inf)
         ri = ci = None
     radii = island_radii(vertices)
-    reach = float(radii.max()) + min_gap if len(radii) else min_gap
+    reach = (float(radii.max()) if len(radii) else 0.0) + grow + min_gap
     # Thinning bends a line's last pen/2 px towards a corner of its flat end: corners that
     # close to an island or to a free end are artefacts, not curvature.
-    hook = pen_width / 2 + min_gap
+    hook = max(pen_width / 2, grow) + min_gap
     arcs, nodes = _trace(skeleton)
     pts: list[np.ndarray] = []
     traces: list[list[int]] = []  # vertex indices along each trace
@@ -242,7 +258,22 @@ def chain_vertices(
         else:
             node_vertex.append(isl)
     all_points = lambda k: vertices.points[k] if k < n_isl else pts[k - n_isl]  # noqa: E731
+    # A trace that brushes past an island (it slipped round a small disc at a sharp corner)
+    # is cut there, so that its two sides become two edges of that vertex.
+    pieces: list[_Arc] = []
     for arc in arcs:
+        d = near_island[arc.path[:, 1].astype(int), arc.path[:, 0].astype(int)]
+        touch = d <= grow + 1.5
+        touch[[0, -1]] = False
+        if arc.closed or not touch.any():
+            pieces.append(arc)
+            continue
+        runs = np.split(np.arange(len(arc.path)), np.flatnonzero(np.diff(touch.astype(int))) + 1)
+        runs = [r for r in runs if not touch[r[0]]]
+        for k, r in enumerate(runs):
+            nodes_k = (arc.nodes[0] if k == 0 else None, arc.nodes[1] if k == len(runs) - 1 else None)
+            pieces.append(_Arc(arc.path[r], False, nodes_k))
+    for arc in pieces:
         path, closed = arc.path, arc.closed
         # A trace that runs into an island or a branch node starts (or ends) at that vertex,
         # so the simplification measures its corners from where the edge will really start.
@@ -265,9 +296,11 @@ def chain_vertices(
         ).reshape(-1, 2)
         if closed and len(poly) < 3:
             poly = path[np.linspace(0, len(path) - 1, 4)[:3].astype(int)]
-        free_ends = [] if closed else [
-            e for side, e in ((0, poly[0]), (1, poly[-1])) if end_vertex[side] is None
-        ]
+        free_ends = (
+            []
+            if closed
+            else [e for side, e in ((0, poly[0]), (1, poly[-1])) if end_vertex[side] is None]
+        )
         seq: list[int] = []
         for k, pt in enumerate(poly):
             if not closed and k in (0, len(poly) - 1):
@@ -284,12 +317,10 @@ def chain_vertices(
         if closed and len(seq) > 2:
             seq.append(seq[0])
         traces.append(seq)
-    if not pts:
-        return empty
     arr = np.asarray(pts, np.float32).reshape(-1, 2)
     # Two traced pieces that run side by side may both put a corner at one place: keep one.
     alias = np.arange(n_isl + len(arr))
-    for a, b in sorted(cKDTree(arr).query_pairs(min_gap)):
+    for a, b in sorted(cKDTree(arr).query_pairs(min_gap)) if len(arr) else []:
         ra, rb = alias[n_isl + a], alias[n_isl + b]
         if ra != n_isl + a or rb != n_isl + b:
             continue
@@ -302,7 +333,7 @@ def chain_vertices(
     for seq in traces:
         mapped = [int(new_index[alias[v]]) for v in seq]
         for a, b in zip(mapped[:-1], mapped[1:], strict=True):
-            if a != b and max(a, b) >= n_isl:
+            if a != b:
                 links.add((min(a, b), max(a, b)))
     return Chains(arr[keep], links)
 

@@ -242,7 +242,12 @@ def region_of(image: Gimp.Image, layer: Gimp.Layer) -> pixels.Region:
             "the drawing, or choose Select ▸ None to use the whole layer, and run it again.",
             calling=True,
         )
-    return pixels.Region(x, y, w, h, ox, oy)
+    region = pixels.Region(x, y, w, h, ox, oy)
+    try:  # before any pixel is read, and before the daemon is even asked
+        pixels.check_size(region.width, region.height, PLUGIN_MAX_PIXELS)
+    except pixels.SizeError as exc:
+        raise UserError(str(exc), calling=True) from None
+    return region
 
 
 def selection_mask(image: Gimp.Image, region: pixels.Region) -> bytes | None:
@@ -313,7 +318,12 @@ def add_layer(
     return layer
 
 
-def result_buffer(reply: dhi_client.Reply, names: tuple[str, ...], region: pixels.Region) -> Buffer:
+def result_buffer(
+    reply: dhi_client.Reply,
+    names: tuple[str, ...],
+    region: pixels.Region,
+    dtypes: tuple[str, ...] = ("uint8",),
+) -> Buffer:
     for name in names:
         buf = reply.buffers.get(name)
         if buf is not None:
@@ -321,7 +331,7 @@ def result_buffer(reply: dhi_client.Reply, names: tuple[str, ...], region: pixel
     else:
         got = sorted(reply.buffers) or "none"
         raise UserError(f"The daemon's reply has no {names[0]!r} image (it sent {got}).")
-    if (buf.height, buf.width) != (region.height, region.width) or buf.dtype != "uint8":
+    if (buf.height, buf.width) != (region.height, region.width) or buf.dtype not in dtypes:
         raise UserError(
             f"The daemon sent a {buf.width}×{buf.height} {buf.dtype} image for a "
             f"{region.width}×{region.height} region; the daemon and plug-in versions may "
@@ -513,6 +523,46 @@ def add_paths(
     return made
 
 
+MASKS_LAYER = "DHI masks (red vertex, green edge, blue background)"
+
+
+def add_masks_layer(image, above, region, buf: Buffer) -> Gimp.Layer:
+    """The vectoriser's (background, edge, vertex) probabilities as one RGB layer."""
+    if buf.dtype == "float32" and buf.channels == 3:
+        rgb = pixels.reorder_channels(buf.data, 3, [2, 1, 0], itemsize=4)
+        fmt = "R'G'B' float"
+    elif buf.dtype == "uint8" and buf.channels in (1, 3, 4):
+        rgb, fmt = as_rgba_ink(buf, None), pixels.FORMAT_RGBA
+    else:
+        raise UserError(f"The daemon sent masks of shape {list(buf.shape)} {buf.dtype}.")
+    layer = add_layer(image, above, MASKS_LAYER, region, rgb, fmt)
+    layer.set_opacity(50.0)
+    return layer
+
+
+def add_reconstruction_layer(image, above, region, paths, pen_width: float) -> Gimp.Layer:
+    """The strokes re-drawn by GIMP itself at the drawing's pen width (Î of Eq. 3.8)."""
+    layer = add_layer(
+        image,
+        above,
+        "DHI reconstruction",
+        region,
+        bytes(region.width * region.height * 4),
+        pixels.FORMAT_RGBA,
+    )
+    Gimp.context_push()
+    try:
+        Gimp.context_set_stroke_method(Gimp.StrokeMethod.LINE)
+        Gimp.context_set_line_width(max(1.0, pen_width))
+        Gimp.context_set_foreground(Gegl.Color.new("black"))
+        Gimp.context_set_antialias(True)
+        for path in paths:
+            layer.edit_stroke_item(path)
+    finally:
+        Gimp.context_pop()
+    return layer
+
+
 def run_vectorise(procedure, run_mode, image, drawables, config, _data):
     client = None
     progress = None
@@ -521,31 +571,26 @@ def run_vectorise(procedure, run_mode, image, drawables, config, _data):
         region_of(image, layer)
         client = connect(config.get_property("endpoint"), run_mode)
         require_op(client, "vectorise", "Vectorise to paths")
-        if run_mode == Gimp.RunMode.INTERACTIVE:
-            from gi.repository import GimpUi
-
-            GimpUi.init(VECTORISE)
-            dialog = GimpUi.ProcedureDialog.new(procedure, config, "DHI Vectorise to paths")
-            dialog.fill(
-                ["one-path", "reconstruction", "masks", "beta", "tau", "lam", "i-max", "tolerance"]
-            )
-            ok = dialog.run()
-            dialog.destroy()
-            if not ok:
-                return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
+        if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
+            procedure,
+            config,
+            VECTORISE,
+            "DHI Vectorise to paths",
+            ["one-path", "reconstruction", "masks", "beta", "tau", "lam", "i-max", "tolerance"],
+        ):
+            return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
         want_recon = bool(config.get_property("reconstruction"))
         want_masks = bool(config.get_property("masks"))
         progress = GimpProgress("DHI Vectorise")
         progress.span(0.0, 0.05, "reading the layer")
-        region, gray, mask, _t = read_drawing(image, layer, client)
+        region, gray, _mask, _t = read_drawing(image, layer, client)
         args = {
             "beta": float(config.get_property("beta")),
             "tau": float(config.get_property("tau")),
-            "lambda": float(config.get_property("lam")),
+            "lam": float(config.get_property("lam")),
             "i_max": int(config.get_property("i-max")),
             "tolerance": float(config.get_property("tolerance")),
             "masks": want_masks,
-            "reconstruction": want_recon,
         }
         progress.span(0.05, 0.95, "vectorising")
         reply = client.call(
@@ -557,36 +602,30 @@ def run_vectorise(procedure, run_mode, image, drawables, config, _data):
         )
         progress.span(0.95, 1.0, "adding paths")
         strokes = strokes_of(reply.result)
-        # Vertex coordinates are array indices (x = column); GIMP puts pixel i's centre at i+0.5.
-        centre = 0.0 if reply.result.get("coordinates") == "gimp" else 0.5
+        info = reply.result.get("info") or {}
         image.undo_group_start()
         try:
+            # Vertices use the pixel-centre convention (pixel c's centre is x = c);
+            # in GIMP that centre is at c + 0.5.
             paths = add_paths(
                 image,
                 strokes,
                 region,
                 bool(config.get_property("one-path")),
                 f"DHI {layer.get_name()}",
-                centre,
+                0.5,
             )
             top = layer
-            if want_masks and reply.buffers.get("masks") is not None:
-                buf = result_buffer(reply, ("masks",), region)
-                data = pixels.rgb_to_rgba(buf.data) if buf.channels == 3 else as_rgba_ink(buf, None)
-                top = add_layer(
-                    image, top, "DHI masks (edges, vertices)", region, data, pixels.FORMAT_RGBA
-                )
-                top.set_opacity(60.0)
-            if want_recon and reply.buffers.get("reconstruction") is not None:
-                buf = result_buffer(reply, ("reconstruction",), region)
-                top = add_layer(
+            if want_masks:
+                top = add_masks_layer(
                     image,
                     top,
-                    f"DHI reconstruction ({len(strokes)} strokes)",
                     region,
-                    as_rgba_ink(buf, mask),
-                    pixels.FORMAT_RGBA,
+                    result_buffer(reply, ("masks",), region, ("float32", "uint8")),
                 )
+            if want_recon and paths:
+                pen = float(info.get("pen_width") or 2.0)
+                top = add_reconstruction_layer(image, top, region, paths, pen)
         finally:
             image.undo_group_end()
         Gimp.displays_flush()
@@ -997,21 +1036,29 @@ class DhiPlugIn(Gimp.PlugIn):
             p.add_boolean_argument(
                 "reconstruction",
                 "Add _reconstruction layer",
-                "the strokes re-drawn as a layer",
+                "the strokes stroked by GIMP at the pen width",
                 False,
                 RW,
             )
             p.add_boolean_argument(
                 "masks", "Add _masks layer", "the edge and vertex masks the network saw", False, RW
             )
-            p.add_double_argument("beta", "β (edge rectangle width)", "Eq. 3.8", 0.1, 10.0, 1.8, RW)
+            p.add_double_argument(
+                "beta", "β (edge rectangle width, px)", "Eq. 3.5", 0.5, 20.0, 1.8, RW
+            )
             p.add_double_argument(
                 "tau", "τ (edge threshold)", "start threshold", 0.0, 1.0, 0.35, RW
             )
             p.add_double_argument("lam", "λ (feedback step)", "threshold step", 0.0, 1.0, 0.05, RW)
             p.add_int_argument("i-max", "Feedback _iterations", "i_max", 0, 100, 10, RW)
             p.add_double_argument(
-                "tolerance", "Simplification _tolerance (px)", "", 0.0, 50.0, 1.0, RW
+                "tolerance",
+                "Simplification _tolerance (px)",
+                "0 keeps every vertex",
+                0.0,
+                100.0,
+                0.0,
+                RW,
             )
             _add_endpoint_args(p, 120.0)
             p.add_path_return_value("path", "Path", "the (first) new path", True, RW)

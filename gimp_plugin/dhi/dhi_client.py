@@ -52,10 +52,10 @@ def serve_command(endpoint: str) -> str:
 
 class DaemonUnavailable(DaemonError):
     def __init__(self, endpoint: str, waited: float, why: str = "") -> None:
-        detail = f" ({why})" if why else ""
+        detail = f" ({why})" if why else f" within {waited:g} s"
         super().__init__(
             "unavailable",
-            f"No DHI daemon answered at {endpoint} within {waited:g} s{detail}. "
+            f"No DHI daemon answered at {endpoint}{detail}. "
             f"Start it in a terminal with:\n\n    {serve_command(endpoint)}\n\n"
             "then run this filter again.",
         )
@@ -405,7 +405,9 @@ class Client:
                 self._inbox.pop(rid, None)
                 if connecting:
                     self.close()
-                    raise DaemonUnavailable(self.endpoint, timeout, "no answer to ping")
+                    raise DaemonUnavailable(
+                        self.endpoint, timeout, f"no answer to ping within {timeout:g} s"
+                    )
                 # Don't leave the daemon working for nobody: cancel, best effort.
                 with contextlib.suppress(OSError, zmtp.ConnectionLost):
                     self._t.send(build_request(uuid.uuid4().hex, "cancel", {"target": rid}, ()))

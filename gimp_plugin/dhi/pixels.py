@@ -249,3 +249,23 @@ def polyline_controlpoints(
     for x, y in pts:
         out += [x, y, x, y, x, y]
     return out, closed
+
+
+def reorder_channels(data: bytes, channels: int, order: list[int], itemsize: int = 1) -> bytes:
+    """Pick and reorder the channels of packed pixels (uint8 or 4-byte float items).
+
+    Works on whole items without decoding them, so float32 masks move at C speed:
+    reorder_channels(bgr, 3, [2, 1, 0]) -> rgb.
+    """
+    code = {1: "B", 4: "I" if array("I").itemsize == 4 else "L"}[itemsize]
+    items = array(code)
+    items.frombytes(data)
+    if len(items) % channels:
+        raise ValueError(f"{len(data)} bytes is not a whole number of {channels}-channel pixels")
+    n = len(items) // channels
+    out = array(code, bytes(n * len(order) * itemsize))
+    for i, src in enumerate(order):
+        if not 0 <= src < channels:
+            raise ValueError(f"channel {src} does not exist in {channels}-channel pixels")
+        out[i :: len(order)] = items[src::channels]
+    return out.tobytes()

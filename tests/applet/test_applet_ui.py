@@ -8,6 +8,7 @@ types on it with xdotool, as a user would.
 
 from __future__ import annotations
 
+import gc
 import os
 import select
 import shutil
@@ -66,6 +67,14 @@ def xvfb() -> Iterator[str]:
     proc.terminate()
     proc.wait(10)
     os.close(read_fd)
+
+
+@pytest.fixture(autouse=True)
+def collect_tk_garbage() -> Iterator[None]:
+    """Free each closed applet's Tk objects here, on the main thread: left to a later cyclic
+    collection on some worker thread, their __del__ would call into Tk from the wrong thread."""
+    yield
+    gc.collect()
 
 
 def pump(root: tk.Tk, until: Callable[[], bool], timeout: float = 15.0, what: str = "") -> None:
@@ -138,7 +147,7 @@ def test_applet_drag_texture_apply_and_screenshot(xvfb: str, hatch_daemon) -> No
         c.call("contour_put", {"source": "gimp", "name": "cube.xcf"}, [("image", cube_contour())])
     root, app = make_app(endpoint)
     try:
-        pump(root, lambda: app.link.state == "connected", what="the applet to connect")
+        pump(root, lambda: app.connection == "connected", what="the applet to connect")
         pump(root, lambda: app.contour is not None, what="the applet to fetch GIMP's contour")
         assert app.contour_info["source"] == "gimp"
         assert "connected to" in app.status.cget("text")
@@ -240,7 +249,7 @@ def test_applet_bad_inputs_show_messages(xvfb: str, hatch_daemon, tmp_path: Path
 
     root, app = make_app(hatch_daemon.endpoint)
     try:
-        pump(root, lambda: app.link.state == "connected")
+        pump(root, lambda: app.connection == "connected")
         # Elevation outside 0-90 in the numeric field: named, not applied, not sent.
         az, el = app.azimuth, app.elevation
         app.el_var.set("95")
@@ -292,6 +301,19 @@ def test_applet_bad_inputs_show_messages(xvfb: str, hatch_daemon, tmp_path: Path
         pump(root, lambda: "Contour not loaded" in app.message.cget("text"))
         assert app.contour is None
 
+        # The clipboard: text that is no path is refused; a copied file's URI is loaded.
+        root.clipboard_clear()
+        root.clipboard_append("just some words")
+        app.paste()
+        assert "clipboard holds no image" in app.message.cget("text")
+        good_png = _write_contour(tmp_path)
+        root.clipboard_clear()
+        root.clipboard_append(f"file://{good_png}")
+        app.paste()
+        pump(root, lambda: app.contour is not None, what="the pasted contour")
+        assert app.contour_mode == "clipboard" and app.contour.shape[:2] == (200, 200)
+        app.contour, app.contour_mode = None, "daemon"  # back to "what GIMP sent"
+
         # Apply with nothing to hatch: the daemon holds no contour.
         app.apply_button.invoke()
         pump(root, lambda: app.job_ticket is None, timeout=60)
@@ -308,7 +330,7 @@ def test_applet_survives_daemon_down_and_restart(xvfb: str, tmp_path: Path) -> N
     d = None
     try:
         # No daemon yet: "down", with the command that starts one.
-        pump(root, lambda: app.link.state == "down", what="the down state")
+        pump(root, lambda: app.connection == "down", what="the down state")
         text = app.status.cget("text")
         assert "daemon down" in text and f"dhi serve --bind {endpoint}" in text
         # Apply fails with a message; the window keeps answering meanwhile.
@@ -321,14 +343,14 @@ def test_applet_survives_daemon_down_and_restart(xvfb: str, tmp_path: Path) -> N
         app.set_light(10.0, 20.0)  # changed while down: delivered once the daemon is up
 
         d = start_daemon(tmp_path, endpoint=endpoint, env=env)
-        pump(root, lambda: app.link.state == "connected", what="reconnection")
+        pump(root, lambda: app.connection == "connected", what="reconnection")
         pump(root, lambda: daemon_settings(endpoint)["azimuth"] == 10.0)
 
         stop_daemon(d)
-        pump(root, lambda: app.link.state in ("reconnecting", "down"), what="losing the daemon")
+        pump(root, lambda: app.connection in ("reconnecting", "down"), what="losing the daemon")
         d = start_daemon(tmp_path, endpoint=endpoint, env=env)
         pump(root, lambda: "restarted" in app.message.cget("text"), what="the restart notice")
-        assert app.link.state == "connected"
+        assert app.connection == "connected"
         # Settings persisted across the restart, and the applet still shows them.
         assert daemon_settings(endpoint)["elevation"] == 20.0
         assert (app.azimuth, app.elevation) == (10.0, 20.0)

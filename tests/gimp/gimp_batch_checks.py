@@ -60,6 +60,11 @@ def run(proc_name, image, drawables, **props):
     return status, values, str(message or "")
 
 
+def read_text(path):
+    with open(path, encoding="utf-8") as fh:
+        return fh.read()
+
+
 def alpha_ink(layer):
     """Share of the layer's pixels with visible ink (alpha > 32)."""
     w, h = layer.get_width(), layer.get_height()
@@ -72,7 +77,9 @@ def alpha_ink(layer):
 
 
 def load_drawing():
-    image = Gimp.file_load(Gimp.RunMode.NONINTERACTIVE, Gio.File.new_for_path(f"{WORK}/drawing.png"))
+    image = Gimp.file_load(
+        Gimp.RunMode.NONINTERACTIVE, Gio.File.new_for_path(f"{WORK}/drawing.png")
+    )
     layer = image.get_layers()[0]
     w, h = layer.get_width(), layer.get_height()
     # A bigger canvas shifts the layer: the plug-in must honour layer offsets.
@@ -92,8 +99,14 @@ def main():
 
     # ---- bad input: each gets a message saying what to do, none hangs ----------------------
     st, _, msg = run("dhi-hatch", image, [])
-    check("no layer selected is refused", st == Gimp.PDBStatusType.CALLING_ERROR and "one layer" in msg, msg)
-    second = Gimp.Layer.new(image, "second", 10, 10, Gimp.ImageType.RGBA_IMAGE, 100.0, Gimp.LayerMode.NORMAL)
+    check(
+        "no layer selected is refused",
+        st == Gimp.PDBStatusType.CALLING_ERROR and "one layer" in msg,
+        msg,
+    )
+    second = Gimp.Layer.new(
+        image, "second", 10, 10, Gimp.ImageType.RGBA_IMAGE, 100.0, Gimp.LayerMode.NORMAL
+    )
     image.insert_layer(second, None, 0)
     st, _, msg = run("dhi-vectorise", image, [layer, second])
     check("two layers selected are refused", "2 layers are selected" in msg, msg)
@@ -105,26 +118,42 @@ def main():
     Gimp.Selection.none(image)
 
     indexed = Gimp.Image.new(32, 32, Gimp.ImageBaseType.RGB)
-    il = Gimp.Layer.new(indexed, "ix", 32, 32, Gimp.ImageType.RGB_IMAGE, 100.0, Gimp.LayerMode.NORMAL)
+    il = Gimp.Layer.new(
+        indexed, "ix", 32, 32, Gimp.ImageType.RGB_IMAGE, 100.0, Gimp.LayerMode.NORMAL
+    )
     indexed.insert_layer(il, None, 0)
-    indexed.convert_indexed(Gimp.ConvertDitherType.NONE, Gimp.ConvertPaletteType.GENERATE, 16, False, False, "")
+    indexed.convert_indexed(
+        Gimp.ConvertDitherType.NONE, Gimp.ConvertPaletteType.GENERATE, 16, False, False, ""
+    )
     st, _, msg = run("dhi-hatch", indexed, [indexed.get_layers()[0]])
     check("indexed image is refused with the fix", "indexed" in msg and "Image ▸ Mode" in msg, msg)
     indexed.delete()
 
     huge = Gimp.Image.new(30000, 30000, Gimp.ImageBaseType.GRAY)
-    hl = Gimp.Layer.new(huge, "huge", 30000, 30000, Gimp.ImageType.GRAY_IMAGE, 100.0, Gimp.LayerMode.NORMAL)
+    hl = Gimp.Layer.new(
+        huge, "huge", 30000, 30000, Gimp.ImageType.GRAY_IMAGE, 100.0, Gimp.LayerMode.NORMAL
+    )
     huge.insert_layer(hl, None, 0)
     t0 = time.monotonic()
     st, _, msg = run("dhi-vectorise", huge, [hl])
-    check("30000x30000 layer is refused before reading it", "30000×30000" in msg and "Scale Image" in msg, msg)
-    check("huge layer answered quickly", time.monotonic() - t0 < 20, f"{time.monotonic() - t0:.1f} s")
+    check(
+        "30000x30000 layer is refused before reading it",
+        "30000×30000" in msg and "Scale Image" in msg,
+        msg,
+    )
+    check(
+        "huge layer answered quickly", time.monotonic() - t0 < 20, f"{time.monotonic() - t0:.1f} s"
+    )
     huge.delete()
 
     t0 = time.monotonic()
     st, _, msg = run("dhi-hatch", image, [layer], endpoint=DEAD)
     check("daemon down names the command", f"dhi serve --bind {DEAD}" in msg, msg)
-    check("daemon down answers within seconds", time.monotonic() - t0 < 15, f"{time.monotonic() - t0:.1f} s")
+    check(
+        "daemon down answers within seconds",
+        time.monotonic() - t0 < 15,
+        f"{time.monotonic() - t0:.1f} s",
+    )
 
     # ---- hatch ---------------------------------------------------------------------------
     if "hatch" in CHECKS:
@@ -137,15 +166,31 @@ def main():
             new = vals[0]
             layers = image.get_layers()
             check("hatch adds one layer", len(layers) == before + 1, f"{len(layers)} layers")
-            check("hatch layer name", new.get_name().startswith("Hatching (az 135°, el 40°, texture"), new.get_name())
-            check("hatch layer above the source", image.get_item_position(new) + 1 == image.get_item_position(layer))
-            check("hatch layer size", (new.get_width(), new.get_height()) == (w, h), f"{new.get_width()}x{new.get_height()}")
+            check(
+                "hatch layer name",
+                new.get_name().startswith("Hatching (az 135°, el 40°, texture"),
+                new.get_name(),
+            )
+            check(
+                "hatch layer above the source",
+                image.get_item_position(new) + 1 == image.get_item_position(layer),
+            )
+            check(
+                "hatch layer size",
+                (new.get_width(), new.get_height()) == (w, h),
+                f"{new.get_width()}x{new.get_height()}",
+            )
             _, nx, ny = new.get_offsets()
             check("hatch layer offsets", (nx, ny) == OFFSET, f"{(nx, ny)}")
             ink = alpha_ink(new)
             data("hatch_ink", round(ink, 4))
             check("hatch layer has non-trivial ink", 0.002 < ink < 0.9, f"ink fraction {ink:.4f}")
-            Gimp.file_save(Gimp.RunMode.NONINTERACTIVE, image, Gio.File.new_for_path(f"{WORK}/hatched.png"), None)
+            Gimp.file_save(
+                Gimp.RunMode.NONINTERACTIVE,
+                image,
+                Gio.File.new_for_path(f"{WORK}/hatched.png"),
+                None,
+            )
             # selection: the result covers the selection's box, at its place on the canvas
             sx, sy, sw, sh = OFFSET[0] + w // 4, OFFSET[1] + h // 4, w // 2, h // 3
             image.select_rectangle(Gimp.ChannelOps.REPLACE, sx, sy, sw, sh)
@@ -156,7 +201,9 @@ def main():
                 sel = vals[0]
                 _, qx, qy = sel.get_offsets()
                 got = (qx, qy, sel.get_width(), sel.get_height())
-                check("selection result covers the selection box", got == (sx, sy, sw, sh), f"{got}")
+                check(
+                    "selection result covers the selection box", got == (sx, sy, sw, sh), f"{got}"
+                )
                 image.remove_layer(sel)
             image.remove_layer(new)
         # higher precision and grey: a 16-bit linear grey copy of the drawing
@@ -168,7 +215,11 @@ def main():
         check("hatch on a 16-bit grey layer", st == Gimp.PDBStatusType.SUCCESS, msg)
         if st == Gimp.PDBStatusType.SUCCESS:
             g = vals[0]
-            check("16-bit result layer is grey with alpha", g.type() == Gimp.ImageType.GRAYA_IMAGE, str(g.type()))
+            check(
+                "16-bit result layer is grey with alpha",
+                g.type() == Gimp.ImageType.GRAYA_IMAGE,
+                str(g.type()),
+            )
             check("16-bit result has ink", alpha_ink(g) > 0.002)
         grey.delete()
 
@@ -184,7 +235,11 @@ def main():
             data("vectorise_strokes", n)
             check("vectorise finds strokes", n > 0, f"{n} strokes")
             check("one path added", len(image.get_paths()) == paths_before + 1)
-            check("path holds every stroke", len(path.get_strokes()) == n, f"{len(path.get_strokes())} vs {n}")
+            check(
+                "path holds every stroke",
+                len(path.get_strokes()) == n,
+                f"{len(path.get_strokes())} vs {n}",
+            )
             xs, ys = [], []
             for sid in path.get_strokes():
                 _, pts, _ = path.stroke_get_points(sid)
@@ -192,13 +247,26 @@ def main():
                 ys += pts[1::2]
             inside = min(xs) >= OFFSET[0] - 1 and max(xs) <= OFFSET[0] + w + 1
             inside = inside and min(ys) >= OFFSET[1] - 1 and max(ys) <= OFFSET[1] + h + 1
-            check("path lies on the layer (offsets applied)", inside, f"x {min(xs):.1f}..{max(xs):.1f} y {min(ys):.1f}..{max(ys):.1f}")
+            check(
+                "path lies on the layer (offsets applied)",
+                inside,
+                f"x {min(xs):.1f}..{max(xs):.1f} y {min(ys):.1f}..{max(ys):.1f}",
+            )
             layers_before = len(image.get_layers())
-            st, vals, msg = run("dhi-vectorise", image, [layer], one_path=False, reconstruction=True, masks=True)
+            st, vals, msg = run(
+                "dhi-vectorise", image, [layer], one_path=False, reconstruction=True, masks=True
+            )
             check("vectorise per stroke with layers", st == Gimp.PDBStatusType.SUCCESS, msg)
             if st == Gimp.PDBStatusType.SUCCESS:
-                check("one path per stroke", len(image.get_paths()) == paths_before + 1 + vals[1], f"{len(image.get_paths())}")
-                check("reconstruction and masks layers added", len(image.get_layers()) == layers_before + 2)
+                check(
+                    "one path per stroke",
+                    len(image.get_paths()) == paths_before + 1 + vals[1],
+                    f"{len(image.get_paths())}",
+                )
+                check(
+                    "reconstruction and masks layers added",
+                    len(image.get_layers()) == layers_before + 2,
+                )
                 for p in image.get_paths()[: vals[1]]:
                     image.remove_path(p)
                 for lyr in image.get_layers():
@@ -208,20 +276,40 @@ def main():
     # ---- export and plot (from the paths just made) ---------------------------------------
     if "export" in CHECKS and image.get_paths():
         out = f"{WORK}/drawing.gcode"
-        st, vals, msg = run("dhi-export", image, [layer], source="paths", format="gcode", file=Gio.File.new_for_path(out))
+        st, vals, msg = run(
+            "dhi-export",
+            image,
+            [layer],
+            source="paths",
+            format="gcode",
+            file=Gio.File.new_for_path(out),
+        )
         check("export G-code succeeds", st == Gimp.PDBStatusType.SUCCESS, msg)
         if st == Gimp.PDBStatusType.SUCCESS:
-            text = open(out).read()
+            text = read_text(out)
             check("G-code file has moves", "G1" in text or "G01" in text, text[:200])
             data("export_stats", vals[0])
         out = f"{WORK}/drawing.svg"
-        st, vals, msg = run("dhi-export", image, [layer], source="paths", format="svg", file=Gio.File.new_for_path(out))
-        check("export SVG succeeds", st == Gimp.PDBStatusType.SUCCESS and "<svg" in open(out).read(), msg)
+        st, vals, msg = run(
+            "dhi-export",
+            image,
+            [layer],
+            source="paths",
+            format="svg",
+            file=Gio.File.new_for_path(out),
+        )
+        check(
+            "export SVG succeeds",
+            st == Gimp.PDBStatusType.SUCCESS and "<svg" in read_text(out),
+            msg,
+        )
     if "plot" in CHECKS and image.get_paths():
         st, vals, msg = run("dhi-send-to-plotter", image, [layer], source="paths", port="")
         check("plot without a port is refused", "port" in msg, msg)
         t0 = time.monotonic()
-        st, vals, msg = run("dhi-send-to-plotter", image, [layer], source="paths", port="fakegrbl://?speed=50")
+        st, vals, msg = run(
+            "dhi-send-to-plotter", image, [layer], source="paths", port="fakegrbl://?speed=50"
+        )
         took = time.monotonic() - t0
         check("send to plotter hands the job over", st == Gimp.PDBStatusType.SUCCESS, msg)
         check("send to plotter returns at once", took < 20, f"{took:.1f} s")

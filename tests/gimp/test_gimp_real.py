@@ -56,7 +56,9 @@ def features(endpoint: str) -> tuple[list[str], list[str]]:
     else:
         skipped.append(f"hatch: {hatch_model.get('reason') or 'no hatch op'}")
     for feature in ("vectorise", "export", "plot"):
-        (run if feature in ops else skipped).append(feature if feature in ops else f"{feature}: no op")
+        (run if feature in ops else skipped).append(
+            feature if feature in ops else f"{feature}: no op"
+        )
     return run, skipped
 
 

@@ -152,14 +152,14 @@ def test_pings_are_answered_while_idle(daemon):
         assert header["id"] == "after-idle" and header["event"] == "result"
 
 
-def test_disconnect_cancels_the_job(fresh_daemon):
-    d = zmtp.ZmtpDealer(fresh_daemon.endpoint)
-    d.send(build_request("long", "sleep", {"seconds": 30}, ()))
+def test_disconnect_cancels_the_job(daemon):
+    d = zmtp.ZmtpDealer(daemon.endpoint)
+    d.send(build_request("gimp-killed", "sleep", {"seconds": 30}, ()))
     assert d.recv(5.0) is not None  # first progress event: the job runs
-    assert jobs_in_flight(fresh_daemon.endpoint) == 1
+    assert jobs_in_flight(daemon.endpoint) == 1
     d.close()  # what GIMP does when the user cancels: the plug-in process dies
-    assert wait_until(lambda: jobs_in_flight(fresh_daemon.endpoint) == 0)
-    assert "client gone" in fresh_daemon.log() or "cancel" in fresh_daemon.log()
+    assert wait_until(lambda: jobs_in_flight(daemon.endpoint) == 0)
+    assert wait_until(lambda: "gimp-killed" in daemon.log() and "client gone" in daemon.log())
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
@@ -172,11 +172,13 @@ def test_daemon_down_names_the_command(transport):
     assert f"dhi serve --bind {endpoint}" in err.value.message
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
-    ("transport", "how"), [("zmtp", "killed"), ("pyzmq", "killed"), ("zmtp", "stopped")]
+    ("transport", "how"), [("zmtp", "killed"), ("pyzmq", "restarted"), ("zmtp", "stopped")]
 )
-def test_daemon_restarted_mid_job(tmp_path, transport, how):
-    """A crash (SIGKILL) is DaemonLost; a clean stop says it is shutting down. Neither hangs."""
+def test_daemon_gone_mid_job(tmp_path, transport, how):
+    """Killed (or killed and restarted at the same address, which pyzmq would silently
+    reconnect to) is DaemonLost; a clean stop says it is shutting down. None hangs."""
     d = start_daemon(tmp_path)
     endpoint = d.endpoint
     result: dict[str, BaseException] = {}
@@ -190,25 +192,26 @@ def test_daemon_restarted_mid_job(tmp_path, transport, how):
 
     t = threading.Thread(target=work)
     t.start()
-    assert wait_until(lambda: jobs_in_flight(endpoint) == 1)
-    if how == "killed":
+    assert wait_until(lambda: jobs_in_flight(endpoint) == 1, 20)
+    if how == "stopped":
+        stop_daemon(d)
+    else:
         d.proc.kill()
         d.proc.wait()
-    else:
-        stop_daemon(d)
-    d2 = start_daemon(tmp_path, endpoint=endpoint)  # same address, new process
+    d2 = start_daemon(tmp_path, endpoint=endpoint) if how == "restarted" else None
     try:
         t.join(20)
-        assert not t.is_alive(), "the client hung after the daemon restarted"
+        assert not t.is_alive(), "the client hung after the daemon went away"
         exc = result.get("exc")
-        if how == "killed":
-            assert isinstance(exc, DaemonLost), result
-            assert "went away mid-job" in str(exc)
-        else:
+        if how == "stopped":
             assert isinstance(exc, DaemonError) and exc.code == "cancelled", result
             assert "shutting down" in exc.message
+        else:
+            assert isinstance(exc, DaemonLost), result
+            assert "went away mid-job" in str(exc)
     finally:
-        stop_daemon(d2)
+        if d2 is not None:
+            stop_daemon(d2)
 
 
 def test_not_a_zeromq_peer_fails_fast():

@@ -39,7 +39,7 @@ def test_hatchdata_gnomon_ground_brightness_follows_elevation() -> None:
 def test_hatchdata_gnomon_op() -> None:
     job = Job("1", "gnomon", {"azimuth": 400.0, "elevation": 30.0, "size": 64}, {})
     res = gnomon_ops.gnomon(job)
-    (name, buf), = res.buffers
+    ((name, buf),) = res.buffers
     assert name == "hint" and buf.shape == (64, 64, 1)
     assert np.array_equal(buf[:, :, 0], render_gnomon(40.0, 30.0, 64))
     assert res.result["azimuth"] == pytest.approx(40.0)
@@ -47,8 +47,12 @@ def test_hatchdata_gnomon_op() -> None:
 
 @pytest.mark.parametrize(
     "args,field",
-    [({"azimuth": 0, "elevation": 95}, "elevation"), ({"elevation": 30}, "azimuth"),
-     ({"azimuth": 0, "elevation": 30, "size": 5000}, "size"), ({"azimuth": "x", "elevation": 3}, "azimuth")],
+    [
+        ({"azimuth": 0, "elevation": 95}, "elevation"),
+        ({"elevation": 30}, "azimuth"),
+        ({"azimuth": 0, "elevation": 30, "size": 5000}, "size"),
+        ({"azimuth": "x", "elevation": 3}, "azimuth"),
+    ],
 )
 def test_hatchdata_gnomon_op_bad_input(args: dict, field: str) -> None:
     with pytest.raises(BadInput, match=field):

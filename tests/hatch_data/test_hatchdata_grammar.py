@@ -86,7 +86,10 @@ def test_hatchdata_primitive_and_orientation_frequencies() -> None:
         p = sample_composite(rng, cfg).primitives[0]
         kinds[p.kind] += 1
         orients[p.orientation] += 1
-    for names, pmf, counter in ((PRIMITIVES, DEFAULT_PRIMITIVE_PMF, kinds), (ORIENTATIONS, DEFAULT_ORIENTATION_PMF, orients)):
+    for names, pmf, counter in (
+        (PRIMITIVES, DEFAULT_PRIMITIVE_PMF, kinds),
+        (ORIENTATIONS, DEFAULT_ORIENTATION_PMF, orients),
+    ):
         for name, prob in zip(names, pmf, strict=True):
             sd = math.sqrt(prob * (1 - prob) / trials)
             assert abs(counter[name] / trials - prob) < 5 * sd, (name, counter[name] / trials, prob)
@@ -102,7 +105,10 @@ def test_hatchdata_transforms_within_bounds_and_pairs_mirrored() -> None:
         for p in comp.primitives:
             assert all(SCALE_BOUNDS[0][i] <= p.scale[i] <= SCALE_BOUNDS[1][i] for i in range(3))
             if p.symmetric_with is None:
-                assert all(TRANSLATION_BOUNDS[0][i] <= p.translation[i] <= TRANSLATION_BOUNDS[1][i] for i in range(3))
+                assert all(
+                    TRANSLATION_BOUNDS[0][i] <= p.translation[i] <= TRANSLATION_BOUNDS[1][i]
+                    for i in range(3)
+                )
         for p in comp.primitives:
             if p.mirror_axis is None:
                 continue
@@ -111,7 +117,9 @@ def test_hatchdata_transforms_within_bounds_and_pairs_mirrored() -> None:
             k = "XYZ".index(p.mirror_axis)
             assert p.mirror_axis in ("X", "Y") and q.kind == p.kind and q.scale == p.scale
             # t_A <- t_A ± r: both copies sit symmetrically about the sampled centre.
-            assert math.isclose(p.translation[k] + q.translation[k], 2 * p.mirror_centre, abs_tol=1e-9)
+            assert math.isclose(
+                p.translation[k] + q.translation[k], 2 * p.mirror_centre, abs_tol=1e-9
+            )
             assert f"{UNION} {q.index} {p.index}" in comp.prefix  # the pair is a unit subtree
     assert seen_pair
 
@@ -126,7 +134,13 @@ def test_hatchdata_thesis_examples_round_trip(text: str) -> None:
 
 def test_hatchdata_ascii_aliases_and_bad_trees() -> None:
     assert encode(decode("U 0 - 1 2")) == "∪ 0 − 1 2"
-    for bad, what in (("", "empty"), ("∪ 0", "ends early"), ("∪ 0 1 2", "extra"), ("∪ 0 x", "neither"), ("∪ 0 2", "0..N-1")):
+    for bad, what in (
+        ("", "empty"),
+        ("∪ 0", "ends early"),
+        ("∪ 0 1 2", "extra"),
+        ("∪ 0 x", "neither"),
+        ("∪ 0 2", "0..N-1"),
+    ):
         with pytest.raises(GrammarError, match=what):
             decode(bad)
 
@@ -148,8 +162,12 @@ def test_hatchdata_invalid_pmfs_are_named() -> None:
         parse_pmf("a,b,c,d,e,f", PRIMITIVES, "primitive")
     with pytest.raises(GrammarError, match="unknown primitive"):
         parse_pmf("cube=1,torus=0", PRIMITIVES, "primitive")
-    assert parse_pmf("2/7,2/7,2/35,1/35,1/35,11/35", PRIMITIVES, "primitive")[5] == pytest.approx(11 / 35)
-    named = parse_pmf("cube=0.5,cylinder=0.5,prism=0,sphere=0,pyramid=0,cone=0", PRIMITIVES, "primitive")
+    assert parse_pmf("2/7,2/7,2/35,1/35,1/35,11/35", PRIMITIVES, "primitive")[5] == pytest.approx(
+        11 / 35
+    )
+    named = parse_pmf(
+        "cube=0.5,cylinder=0.5,prism=0,sphere=0,pyramid=0,cone=0", PRIMITIVES, "primitive"
+    )
     assert named[:2] == (0.5, 0.5)
 
 

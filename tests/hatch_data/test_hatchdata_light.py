@@ -31,14 +31,18 @@ def test_hatchdata_light_world_follows_camera() -> None:
     horiz = math.hypot(forward[0], forward[1])
     assert lw[0] * forward[0] / horiz + lw[1] * forward[1] / horiz == pytest.approx(1.0)
     assert light_vector_world(0, 0, right) == pytest.approx(right, abs=1e-12)
-    assert pose.light_world == pytest.approx(light_vector_world(pose.light_azimuth, pose.light_elevation, right))
+    assert pose.light_world == pytest.approx(
+        light_vector_world(pose.light_azimuth, pose.light_elevation, right)
+    )
 
 
 @pytest.mark.parametrize("az,el", [(0, 10), (45, 30), (200, 60), (359, 5)])
 def test_hatchdata_light_round_trip(az: float, el: float) -> None:
     assert angles_from_camera_vector(light_vector_camera(az, el)) == pytest.approx((az, el))
     right = (0.6, -0.8, 0.0)
-    assert angles_from_world_vector(light_vector_world(az, el, right), right) == pytest.approx((az, el))
+    assert angles_from_world_vector(light_vector_world(az, el, right), right) == pytest.approx(
+        (az, el)
+    )
 
 
 @pytest.mark.parametrize("el", [-1, 91, float("nan")])

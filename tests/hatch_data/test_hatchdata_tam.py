@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from daemon.hatch.tam import TEXTURE_SETS, TextureError, generate_texture_set, load_texture_set, tam_render
+from daemon.hatch.tam import (
+    TEXTURE_SETS,
+    TextureError,
+    generate_texture_set,
+    load_texture_set,
+    tam_render,
+)
 
 
 def test_hatchdata_catalogue_has_nested_sets() -> None:
@@ -67,7 +73,9 @@ def test_hatchdata_user_folder_loads(tmp_path: Path) -> None:
     # Four unnamed scans are ordered by darkness.
     scans = _write_set(tmp_path / "scans", [(64, 64)] * 4, ["d.png", "a.png", "c.png", "b.png"])
     tex = load_texture_set(scans)
-    assert list(tex.reshape(4, -1).mean(axis=1)) == sorted(tex.reshape(4, -1).mean(axis=1), reverse=True)
+    assert list(tex.reshape(4, -1).mean(axis=1)) == sorted(
+        tex.reshape(4, -1).mean(axis=1), reverse=True
+    )
 
 
 def test_hatchdata_user_folder_errors(tmp_path: Path) -> None:
@@ -85,7 +93,9 @@ def test_hatchdata_user_folder_errors(tmp_path: Path) -> None:
     (bad / "tone2.png").write_text("not a png")
     with pytest.raises(TextureError, match="tone2.png"):
         load_texture_set(bad)
-    order = _write_set(tmp_path / "order", [(64, 64)] * 4, ["tone1.png", "tone3.png", "tone2.png", "tone4.png"])
+    order = _write_set(
+        tmp_path / "order", [(64, 64)] * 4, ["tone1.png", "tone3.png", "tone2.png", "tone4.png"]
+    )
     with pytest.raises(TextureError, match="light to dark"):
         load_texture_set(order)
     f = tmp_path / "file.png"

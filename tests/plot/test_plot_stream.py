@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import serial
+from plot_helpers import as_grbl_sees_it, pen_is_up, program_for
 
 from daemon.plot.fakegrbl import FakeGrbl
 from daemon.plot.grbl import (
@@ -26,7 +27,6 @@ from daemon.plot.grbl import (
 )
 from daemon.plot.journal import Journal, journal_path
 from daemon.plot.plotjob import PlotOptions, ResumeError, plot_program
-from plot_helpers import as_grbl_sees_it, pen_is_up, program_for
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -238,13 +238,14 @@ def test_resume_after_the_sender_is_killed(tmp_path: Path, state_dir: Path) -> N
         # A different program must not resume.
         with pytest.raises(ResumeError, match="different program"):
             plot_program(program_for(3, "grbl-z"), PlotOptions(port=emu.path, resume=True))
-        result = plot_program(program, PlotOptions(port=emu.path, resume=True))
-        assert result.acked == len(program.lines)
+        again = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True)
+        assert again.returncode == 0, again.stderr
+        assert f"plotted {len(program.lines)}/{len(program.lines)}" in again.stdout
         resumed = emu.log.lines[n_before:]
         prelude = program.resume_prelude(killed_at)
         assert resumed[: len(prelude)] == [as_grbl_sees_it(x) for x in prelude]
         assert resumed[len(prelude) :] == [as_grbl_sees_it(x) for x in program.lines[killed_at:]]
         assert emu.overflow_bytes == 0
         assert pen_is_up(emu, "grbl-z")
-    with pytest.raises(ResumeError, match="finished"):
-        plot_program(program, PlotOptions(port=emu.path, resume=True))
+    again = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True)
+    assert again.returncode == 1 and "nothing to resume" in again.stderr

@@ -57,7 +57,10 @@ def test_grid_index_finds_the_same_pairs_as_brute_force() -> None:
     a = rng.uniform(0, 200, (60, 2))
     b = a + rng.uniform(-30, 30, (60, 2))
     strokes = [np.stack([p, q]).astype(np.float32) for p, q in zip(a, b, strict=True)]
-    found = {(round(float(x), 3), round(float(y), 3)) for *_, (x, y) in L.intersections(strokes, [False] * 60)}
+    found = {
+        (round(float(x), 3), round(float(y), 3))
+        for *_, (x, y) in L.intersections(strokes, [False] * 60)
+    }
 
     def cross(p, r, q, s):  # brute force reference, test-only
         den = r[0] * s[1] - r[1] * s[0]

@@ -33,7 +33,9 @@ def test_non_square_inputs_work() -> None:
 
 
 def test_impossible_configs_are_refused_with_a_reason() -> None:
-    with pytest.raises(NetConfigError, match="cannot take a 100-px input; the nearest size it takes is 112"):
+    with pytest.raises(
+        NetConfigError, match="cannot take a 100-px input; the nearest size it takes is 112"
+    ):
         NetSpec(7, 3, 4, 3).require(100)
     with pytest.raises(NetConfigError, match="odd kernels"):
         NetSpec(6, 3, 4, 3).check()
@@ -44,7 +46,10 @@ def test_impossible_configs_are_refused_with_a_reason() -> None:
 
 
 def test_fused_batchnorm_gives_the_same_output() -> None:
-    for spec in (NetSpec(7, 3, 2, 2, width=4, max_width=8), NetSpec(5, 3, 1, 2, width=2, padded=False)):
+    for spec in (
+        NetSpec(7, 3, 2, 2, width=4, max_width=8),
+        NetSpec(5, 3, 1, 2, width=2, padded=False),
+    ):
         net = SegUNet(spec)
         net.train()
         with torch.no_grad():

@@ -18,10 +18,14 @@ from daemon.weights import WeightsError, sha256_file
 
 def write_weights(folder: Path, spec: NetSpec, name: str = "segtest") -> Path:
     torch.manual_seed(0)
-    state = {k: v.half() if v.is_floating_point() else v for k, v in SegUNet(spec).state_dict().items()}
+    state = {
+        k: v.half() if v.is_floating_point() else v for k, v in SegUNet(spec).state_dict().items()
+    }
     pt = folder / f"{name}.pt"
     torch.save(state, pt)
-    (folder / f"{name}.json").write_text(json.dumps({"net": spec.as_json(), "sha256": sha256_file(pt)}))
+    (folder / f"{name}.json").write_text(
+        json.dumps({"net": spec.as_json(), "sha256": sha256_file(pt)})
+    )
     return pt
 
 
@@ -82,7 +86,9 @@ def test_missing_and_corrupt_weights_are_recorded_unavailable(tmp_path: Path) ->
         Segmenter.load("badnet", weights_dir=tmp_path)
 
 
-def test_load_default_returns_none_when_weights_are_missing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_load_default_returns_none_when_weights_are_missing(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path)
     monkeypatch.setattr(segment, "_DEFAULT", None)
     assert segment.load_default("seg") is None

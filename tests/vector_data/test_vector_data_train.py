@@ -15,7 +15,14 @@ from training.seg.train import train
 TINY = {
     "run": {"name": "t", "checkpoint_minutes": 0.0, "log_every": 1, "val_every": 1000},
     "net": {"k1": 5, "k2": 3, "d": 2, "r": 1, "width": 4, "max_width": 8},
-    "data": {"size": 48, "crop": 32, "epoch_size": 8, "val_per_source": 1, "workers": 0, "freq_samples": 4},
+    "data": {
+        "size": 48,
+        "crop": 32,
+        "epoch_size": 8,
+        "val_per_source": 1,
+        "workers": 0,
+        "freq_samples": 4,
+    },
     "optim": {"lr": 0.01, "batch": 4, "steps": 16, "warmup": 1},
 }
 
@@ -57,16 +64,19 @@ def test_tiny_training_lowers_the_loss_and_resumes(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     good = tiny(tmp_path, optim={"steps": 4})
     assert dhi(["train-seg", "--config", str(good)]) == 0
-    before = (tmp_path / "run" / "last.pt").read_bytes()
     # An absurd learning rate blows the weights up: the loss turns inf/NaN within steps.
     bad = tiny(tmp_path, optim={"steps": 40, "lr": 1e30, "clip": 0.0, "warmup": 1})
     assert dhi(["train-seg", "--config", str(bad)]) == 3
     err = capsys.readouterr().err
-    assert "the loss became" in err and "last good checkpoint" in err and "step 4" in err
-    assert (tmp_path / "run" / "last.pt").read_bytes() == before
+    assert "the loss became" in err and "last good checkpoint" in err
+    kept = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    assert kept["step"] >= 4 and f"(step {kept['step']})" in err
+    assert all(torch.isfinite(t).all() for t in kept["model"].values() if t.is_floating_point())
 
 
 def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -101,10 +111,32 @@ def test_eval_and_preview_refuse_bad_inputs(tmp_path: Path, capsys: pytest.Captu
     assert "unknown" in capsys.readouterr().err
 
 
-def test_corrupt_last_checkpoint_is_a_clear_stop(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_corrupt_last_checkpoint_is_a_clear_stop(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     cfg = tiny(tmp_path)
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "last.pt").write_bytes(b"half a file")
     assert dhi(["train-seg", "--config", str(cfg)]) == 3
     err = capsys.readouterr().err
     assert "corrupt" in err and "--fresh" in err
+
+
+@pytest.mark.slow
+def test_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    cfg = tiny(tmp_path, optim={"steps": 4})
+    torchrun = Path(sys.executable).with_name("torchrun")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "training.seg.train"]
+    proc = subprocess.run(
+        [*cmd, "--config", str(cfg)], capture_output=True, text=True, timeout=240, env=env
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ck = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    assert ck["step"] == 4
+    # Two ranks split each 8-sample epoch: one batch of 4 each per epoch.
+    assert ck["epoch"] >= 3

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from daemon.hatch.infer import texture_window, to_unit
+from daemon.hatch.infer import TAM_REFERENCE_SIZE, scale_texture, texture_window, to_unit
 from daemon.models.hatch_nets import MASKS
 
 log = logging.getLogger("dhi.train.hatch")
@@ -82,16 +82,19 @@ def read_grey(path: Path, size: int | None) -> np.ndarray:
 
 
 class TextureCache:
-    """Texture sets by name, loaded once through `daemon.hatch.tam`."""
+    """Texture sets by name, loaded once through `daemon.hatch.tam` and scaled as the
+    synthesis scaled them: drawn for 256-pixel frames, resized with the frame size."""
 
-    def __init__(self) -> None:
+    def __init__(self, size: int = TAM_REFERENCE_SIZE) -> None:
+        self.scale = size / TAM_REFERENCE_SIZE
         self._sets: dict[str, np.ndarray] = {}
 
     def get(self, name: str) -> np.ndarray:
         if name not in self._sets:
             from daemon.hatch.tam import load_texture_set
 
-            self._sets[name] = np.ascontiguousarray(load_texture_set(name))
+            tex = scale_texture(np.asarray(load_texture_set(name), np.uint8), self.scale)
+            self._sets[name] = np.ascontiguousarray(tex)
         return self._sets[name]
 
 
@@ -113,7 +116,7 @@ class Shad3sDataset:
         self.masks = masks
         self.subsets = subsets
         self.rng = np.random.default_rng(seed)
-        self.textures = TextureCache()
+        self.textures = TextureCache(size)
         self.entries: list[Entry] = []
         self.refresh()
 

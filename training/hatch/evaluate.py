@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from daemon.hatch.infer import HatchModel, from_unit, hatch_canvas
-from training.hatch.dataset import Shad3sDataset, TextureCache
+from training.hatch.dataset import Shad3sDataset
 
 log = logging.getLogger("dhi.eval.hatch")
 
@@ -103,37 +103,82 @@ def heldout_metrics(
     return metrics, previews
 
 
-def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, float]:
-    """Median ms: the network at 256x256, and the `hatch` pipeline on a 1024x1024 canvas."""
+def _timed(fn, repeats: int, warmup: int = 3) -> float:
+    times = []
+    for r in range(repeats + warmup):
+        t0 = time.perf_counter()
+        fn()
+        if r >= warmup:
+            times.append(1000 * (time.perf_counter() - t0))
+    return round(statistics.median(times), 1)
+
+
+def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, Any]:
+    """Median ms of the network at 256x256 (eager torch, and ONNX Runtime as the daemon runs
+    it when available), and of the `hatch` pipeline on a 1024x1024 canvas."""
     from daemon.hatch.gnomon import render_gnomon
 
     old = torch.get_num_threads()
     torch.set_num_threads(threads)
+    x = np.ones((1, 1, 256, 256), np.float32)
+    t = np.ones((1, 4, 256, 256), np.float32)
+    x[:, :, 100:156, 100:156] = -1.0
+    canvas = np.full((1024, 1024), 255, np.uint8)
+    cv2.circle(canvas, (512, 540), 260, 0, 3)
+    tex = np.full((4, 256, 256), 255, np.uint8)
+    out: dict[str, Any] = {"threads": threads}
     try:
-        x = np.ones((1, 1, 256, 256), np.float32)
-        t = np.ones((1, 4, 256, 256), np.float32)
-        x[:, :, 100:156, 100:156] = -1.0
-        times = []
-        for r in range(repeats + 3):
-            t0 = time.perf_counter()
-            model.run(x, x, t, seed=None)
-            if r >= 3:
-                times.append(1000 * (time.perf_counter() - t0))
-        canvas = np.full((1024, 1024), 255, np.uint8)
-        cv2.circle(canvas, (512, 540), 260, 0, 3)
-        tex = np.full((4, 256, 256), 255, np.uint8)
-        e2e = []
-        for r in range(6):
-            t0 = time.perf_counter()
-            hatch_canvas(model, canvas, lambda s: render_gnomon(135, 40, s), tex, seed=r)
-            if r >= 1:
-                e2e.append(1000 * (time.perf_counter() - t0))
+        runners = [("torch", model)]
+        try:
+            import tempfile
+
+            import onnxruntime  # noqa: F401
+
+            from training.hatch.export import export_onnx
+
+            tmp = tempfile.mkdtemp(prefix="dhi-eval-onnx-")
+            fast = HatchModel(model.gen, model.cfg, model.card)
+            fast.use_onnx(str(export_onnx(model.gen, Path(tmp) / "g.onnx")), threads=threads)
+            runners.append(("onnx", fast))
+        except ImportError:
+            pass
+        for name, m in runners:
+            out[f"cpu_ms_256_{name}"] = _timed(lambda m=m: m.run(x, x, t, seed=None), repeats)
+            out[f"cpu_ms_1024_end_to_end_{name}"] = _timed(
+                lambda m=m: hatch_canvas(m, canvas, lambda s: render_gnomon(135, 40, s), tex),
+                max(3, repeats // 3),
+                warmup=1,
+            )
+        best = runners[-1][0]
+        out["backend"] = "onnxruntime" if best == "onnx" else "torch"
+        out["cpu_ms_256"] = out[f"cpu_ms_256_{best}"]
+        out["cpu_ms_1024_end_to_end"] = out[f"cpu_ms_1024_end_to_end_{best}"]
     finally:
         torch.set_num_threads(old)
+    return out
+
+
+def ground_truth_light_consistency() -> dict[str, Any]:
+    """The score of the probe's own TAM renders: the ceiling a model can be held to."""
+    from training.hatch.light_consistency import (
+        AZIMUTHS,
+        PROBE_DIR,
+        SHAPES,
+        case_id,
+        read,
+        score_case,
+    )
+
+    res = [
+        score_case(PROBE_DIR / case_id(s, a), read(PROBE_DIR / case_id(s, a), "sk"))
+        for s in SHAPES
+        for a in AZIMUTHS
+    ]
+    corrs = [r["correlation"] for r in res if r["correlation"] is not None]
+    errs = [r["shadow_error_deg"] for r in res if r["shadow_error_deg"] is not None]
     return {
-        "cpu_ms_256": round(statistics.median(times), 1),
-        "cpu_ms_1024_end_to_end": round(statistics.median(e2e), 1),
-        "threads": threads,
+        "mean_correlation": round(float(np.mean(corrs)), 3),
+        "mean_shadow_error_deg": round(float(np.mean(errs)), 1),
     }
 
 
@@ -161,7 +206,7 @@ def result_grid(
 def table(results: list[Evaluated]) -> str:
     """Table 4.1 style, in Markdown."""
     lines = [
-        "| Model | Params | PSNR (dB) | SSIM | CPU ms 256² | 1024² end to end ms "
+        "| Model | Params | PSNR (dB) | SSIM | CPU ms 256² (torch / ORT) | 1024² end to end ms "
         "| Light corr. | Shadow err. (°) | FID / KID / IS |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -175,7 +220,8 @@ def table(results: list[Evaluated]) -> str:
 
         lines.append(
             f"| {r.label} | {params:.2f} M | {f(m.get('psnr_db'), '.2f')} | "
-            f"{f(m.get('ssim'), '.3f')} | {f(m.get('cpu_ms_256'), '.1f')} | "
+            f"{f(m.get('ssim'), '.3f')} | {f(m.get('cpu_ms_256_torch'), '.1f')} / "
+            f"{f(m.get('cpu_ms_256_onnx'), '.1f')} | "
             f"{f(m.get('cpu_ms_1024_end_to_end'), '.0f')} | "
             f"{f(lc.get('mean_correlation'), '.2f')} | "
             f"{f(lc.get('mean_shadow_error_deg'), '.1f')} | n/a (see docs) |"
@@ -183,11 +229,17 @@ def table(results: list[Evaluated]) -> str:
     return "\n".join(lines)
 
 
-def default_label(source: str) -> str:
+def default_label(source: str, model: HatchModel) -> str:
     if source.endswith(":l1"):
         return "L1 U-Net"
-    name = Path(source.partition(":")[0]).stem
-    return name.replace("hatch_", "").upper() if name.startswith("hatch_") else source
+    if source.endswith((".pt", ":gan")):
+        return model.cfg.variant.upper()
+    name = Path(source).stem
+    return name.replace("hatch_", "").upper() if name.startswith("hatch_") else name
+
+
+def slug(label: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in label.lower()).strip("_")
 
 
 def run_eval(ns: argparse.Namespace) -> int:
@@ -195,8 +247,9 @@ def run_eval(ns: argparse.Namespace) -> int:
     labels = ns.label or []
     results = []
     for k, src in enumerate(ns.model):
-        label = labels[k] if k < len(labels) else default_label(src)
-        results.append(Evaluated(label, src, load_model(src)))
+        model = load_model(src)
+        label = labels[k] if k < len(labels) else default_label(src, model)
+        results.append(Evaluated(label, src, model))
     out = Path(ns.out)
     out.mkdir(parents=True, exist_ok=True)
     data = None
@@ -204,7 +257,6 @@ def run_eval(ns: argparse.Namespace) -> int:
     if (root / "manifest.jsonl").exists():
         size = results[0].model.size
         data = Shad3sDataset(root, ns.split, size, masks=False)
-        data.textures = TextureCache()
         if len(data) == 0:
             log.warning("no %r samples in %s: PSNR/SSIM skipped", ns.split, root)
             data = None
@@ -223,8 +275,15 @@ def run_eval(ns: argparse.Namespace) -> int:
 
             lc, sheet = light_consistency(r.model)
             r.metrics["light_consistency"] = lc
-            cv2.imwrite(str(out / f"light_{r.label.replace(' ', '_').lower()}.png"), sheet)
+            cv2.imwrite(str(out / f"light_{slug(r.label)}.png"), sheet)
     text = table(results)
+    if not ns.no_light:
+        ref = ground_truth_light_consistency()
+        text += (
+            f"\n\nLight consistency of the probe's own TAM ground truth (the ceiling): "
+            f"correlation {ref['mean_correlation']:.2f}, shadow error "
+            f"{ref['mean_shadow_error_deg']:.1f}°."
+        )
     (out / "table.md").write_text(text + "\n")
     (out / "metrics.json").write_text(
         json.dumps({r.label: {"source": r.source, **r.metrics} for r in results}, indent=2)

@@ -25,7 +25,16 @@ class Blender:
     version: tuple[int, int, int]
 
     def command(self, script: str, *args: str) -> list[str]:
-        return [self.path, "-b", "--factory-startup", "-noaudio", "-P", str(SCRIPTS / script), "--", *args]
+        return [
+            self.path,
+            "-b",
+            "--factory-startup",
+            "-noaudio",
+            "-P",
+            str(SCRIPTS / script),
+            "--",
+            *args,
+        ]
 
 
 def find_blender(explicit: str | None = None) -> Blender:
@@ -40,7 +49,10 @@ def find_blender(explicit: str | None = None) -> Blender:
         )
     try:
         proc = subprocess.run(
-            [path, "-b", "--factory-startup", "--version"], capture_output=True, text=True, timeout=60
+            [path, "-b", "--factory-startup", "--version"],
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
     except (OSError, subprocess.TimeoutExpired) as exc:
         raise BlenderError(f"could not run {path} --version: {exc}") from None

@@ -43,7 +43,9 @@ def _shard(text: str) -> tuple[int, int]:
     try:
         i, n = (int(x) for x in text.split("/", 1))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--shard {text!r}: use i/n, e.g. 0/4 (shard i of n, 0-based)") from None
+        raise argparse.ArgumentTypeError(
+            f"--shard {text!r}: use i/n, e.g. 0/4 (shard i of n, 0-based)"
+        ) from None
     if n < 1 or not 0 <= i < n:
         raise argparse.ArgumentTypeError(f"--shard {text!r}: need 0 <= i < n, got i={i}, n={n}")
     return i, n
@@ -84,7 +86,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
         if args.pmf:
             grammar["primitive_pmf"] = parse_pmf(args.pmf, PRIMITIVES, "primitive")
         if args.orientation_pmf:
-            grammar["orientation_pmf"] = parse_pmf(args.orientation_pmf, ORIENTATIONS, "orientation")
+            grammar["orientation_pmf"] = parse_pmf(
+                args.orientation_pmf, ORIENTATIONS, "orientation"
+            )
         GrammarConfig(max_solids=max(args.subset), **grammar)
     except GrammarError as exc:
         print(f"dhi synth: {exc}", file=sys.stderr)
@@ -102,13 +106,27 @@ def cmd_synth(args: argparse.Namespace) -> int:
         print(f"dhi synth: {exc}", file=sys.stderr)
         return 3
     cfg = SynthConfig(
-        out=out, subsets=args.subset, scenes=args.scenes, poses=args.poses, size=args.size,
-        samples=args.samples, seed=args.seed, shard=args.shard[0], shards=args.shard[1],
-        workers=args.workers, textures=textures, background=args.background,
-        shadows=args.shadows == "on", grammar=grammar, test_fraction=args.test_fraction,
-        first_scene=args.first_scene, work_dir=Path(args.work_dir) if args.work_dir else None,
+        out=out,
+        subsets=args.subset,
+        scenes=args.scenes,
+        poses=args.poses,
+        size=args.size,
+        samples=args.samples,
+        seed=args.seed,
+        shard=args.shard[0],
+        shards=args.shard[1],
+        workers=args.workers,
+        textures=textures,
+        background=args.background,
+        shadows=args.shadows == "on",
+        grammar=grammar,
+        test_fraction=args.test_fraction,
+        first_scene=args.first_scene,
+        work_dir=Path(args.work_dir) if args.work_dir else None,
     )
-    bar = tqdm(total=0, unit="sample", desc=f"synth shard {cfg.shard}/{cfg.shards}", disable=args.quiet)
+    bar = tqdm(
+        total=0, unit="sample", desc=f"synth shard {cfg.shard}/{cfg.shards}", disable=args.quiet
+    )
     try:
         result = run(cfg, blender, bar)
     except SynthError as exc:
@@ -125,10 +143,16 @@ def cmd_synth(args: argparse.Namespace) -> int:
     print(
         f"{out}: {result['written']} new samples ({result['done_before']} were done), "
         f"{result['count']} in manifest.jsonl"
-        + (f"; {len(failed)} scenes had only degenerate composites: {', '.join(failed)}" if failed else "")
+        + (
+            f"; {len(failed)} scenes had only degenerate composites: {', '.join(failed)}"
+            if failed
+            else ""
+        )
     )
     if stages:
-        print("mean seconds per sample: " + ", ".join(f"{k[:-2]} {v:.3f}" for k, v in stages.items()))
+        print(
+            "mean seconds per sample: " + ", ".join(f"{k[:-2]} {v:.3f}" for k, v in stages.items())
+        )
     return 0
 
 
@@ -138,7 +162,10 @@ def cmd_preview(args: argparse.Namespace) -> int:
 
     root = Path(args.dir)
     if not root.is_dir():
-        print(f"dhi synth-preview: {root} is not a folder; give a dataset made by `dhi synth`", file=sys.stderr)
+        print(
+            f"dhi synth-preview: {root} is not a folder; give a dataset made by `dhi synth`",
+            file=sys.stderr,
+        )
         return 2
     try:
         path = write_preview(root, Path(args.out), args.rows, args.cell, args.seed)
@@ -156,31 +183,111 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Render SHAD3S samples (contour, gnomon hint, masks, TAM sketch) with "
         "Blender's Cycles on the CPU. Resumable: rerun the same command to continue.",
     )
-    p.add_argument("--subset", type=_subsets, required=True, metavar="K", help="most solids per composite: 1..6, 1-6 or 1,3")
-    p.add_argument("--scenes", type=_positive("scenes", 1, 10**6), default=8, help="scenes per subset (default 8)")
-    p.add_argument("--poses", type=_positive("poses", 1, 4096), default=4, help="camera poses (each with its own light) per scene")
+    p.add_argument(
+        "--subset",
+        type=_subsets,
+        required=True,
+        metavar="K",
+        help="most solids per composite: 1..6, 1-6 or 1,3",
+    )
+    p.add_argument(
+        "--scenes",
+        type=_positive("scenes", 1, 10**6),
+        default=8,
+        help="scenes per subset (default 8)",
+    )
+    p.add_argument(
+        "--poses",
+        type=_positive("poses", 1, 4096),
+        default=4,
+        help="camera poses (each with its own light) per scene",
+    )
     p.add_argument("--out", required=True, help="dataset folder (created; shared by all shards)")
-    p.add_argument("--shard", type=_shard, default=(0, 1), metavar="i/n", help="render shard i of n (default 0/1)")
-    p.add_argument("--workers", type=_positive("workers", 1, 256), default=1, help="Blender processes (default 1)")
-    p.add_argument("--size", type=_positive("size", 32, 2048), default=256, help="image side in pixels (default 256)")
-    p.add_argument("--samples", type=_positive("samples", 1, 1024), default=4, help="Cycles samples per pixel (anti-aliasing; default 4)")
+    p.add_argument(
+        "--shard",
+        type=_shard,
+        default=(0, 1),
+        metavar="i/n",
+        help="render shard i of n (default 0/1)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_positive("workers", 1, 256),
+        default=1,
+        help="Blender processes (default 1)",
+    )
+    p.add_argument(
+        "--size",
+        type=_positive("size", 32, 2048),
+        default=256,
+        help="image side in pixels (default 256)",
+    )
+    p.add_argument(
+        "--samples",
+        type=_positive("samples", 1, 1024),
+        default=4,
+        help="Cycles samples per pixel (anti-aliasing; default 4)",
+    )
     p.add_argument("--seed", type=int, default=0, help="run seed: same seed, same images")
-    p.add_argument("--first-scene", type=_positive("first-scene", 0, 10**7), default=0, help="number of the first scene (to extend a dataset)")
-    p.add_argument("--texture", action="append", metavar="NAME|DIR", help="texture set (repeatable): a catalogue name or a folder with tone1..tone4; default: the whole catalogue")
-    p.add_argument("--background", choices=("white", "hatched"), default="white", help="DM:WB variant (default white)")
-    p.add_argument("--shadows", choices=("on", "off"), default="on", help="SP:WS variant: ground shadows in the sketch (default on)")
-    p.add_argument("--pmf", help=f"primitive PMF over {','.join(PRIMITIVES)}: six values or name=value pairs")
+    p.add_argument(
+        "--first-scene",
+        type=_positive("first-scene", 0, 10**7),
+        default=0,
+        help="number of the first scene (to extend a dataset)",
+    )
+    p.add_argument(
+        "--texture",
+        action="append",
+        metavar="NAME|DIR",
+        help="texture set (repeatable): a catalogue name or a folder with tone1..tone4; default: the whole catalogue",
+    )
+    p.add_argument(
+        "--background",
+        choices=("white", "hatched"),
+        default="white",
+        help="DM:WB variant (default white)",
+    )
+    p.add_argument(
+        "--shadows",
+        choices=("on", "off"),
+        default="on",
+        help="SP:WS variant: ground shadows in the sketch (default on)",
+    )
+    p.add_argument(
+        "--pmf", help=f"primitive PMF over {','.join(PRIMITIVES)}: six values or name=value pairs"
+    )
     p.add_argument("--orientation-pmf", help=f"orientation PMF over {','.join(ORIENTATIONS)}")
-    p.add_argument("--symmetry-rate", type=float, default=0.5, help="Bernoulli rate f of symmetric pairs (default 0.5)")
-    p.add_argument("--union-rate", type=float, default=0.7, help="probability of ∪ (else −) at each node (default 0.7)")
-    p.add_argument("--test-fraction", type=float, default=0.1, help="fraction of scenes in the test split (default 0.1)")
+    p.add_argument(
+        "--symmetry-rate",
+        type=float,
+        default=0.5,
+        help="Bernoulli rate f of symmetric pairs (default 0.5)",
+    )
+    p.add_argument(
+        "--union-rate",
+        type=float,
+        default=0.7,
+        help="probability of ∪ (else −) at each node (default 0.7)",
+    )
+    p.add_argument(
+        "--test-fraction",
+        type=float,
+        default=0.1,
+        help="fraction of scenes in the test split (default 0.1)",
+    )
     p.add_argument("--blender", help="Blender executable (default $DHI_BLENDER or blender on PATH)")
-    p.add_argument("--work-dir", help="scratch folder for Blender's passes (default: the system temp dir)")
-    p.add_argument("--merge", action="store_true", help="only rebuild manifest.jsonl from the shard manifests")
+    p.add_argument(
+        "--work-dir", help="scratch folder for Blender's passes (default: the system temp dir)"
+    )
+    p.add_argument(
+        "--merge", action="store_true", help="only rebuild manifest.jsonl from the shard manifests"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_synth)
 
-    q = sub.add_parser("synth-preview", help="a Fig. 4.4 grid (CNT ILL HI MID SHA SHW SK DIF) of a dataset")
+    q = sub.add_parser(
+        "synth-preview", help="a Fig. 4.4 grid (CNT ILL HI MID SHA SHW SK DIF) of a dataset"
+    )
     q.add_argument("dir", help="dataset folder made by `dhi synth`")
     q.add_argument("--out", default="synth_preview.png", help="PNG to write")
     q.add_argument("--rows", type=_positive("rows", 1, 64), default=6)

@@ -56,9 +56,7 @@ def read_exr(path: str | Path) -> dict[str, np.ndarray]:
         cpos += 16
         chans.append((cname, _TYPES[ptype]))
     offsets = np.frombuffer(buf, "<u8", count=height, offset=pos)
-    row = np.dtype(
-        [("y", "<i4"), ("n", "<i4")] + [(c, dt, (width,)) for c, dt in chans]
-    )
+    row = np.dtype([("y", "<i4"), ("n", "<i4")] + [(c, dt, (width,)) for c, dt in chans])
     start = int(offsets[0])
     if np.any(np.diff(offsets.astype(np.int64)) != row.itemsize):
         raise ExrError(f"{path}: scanlines are not stored contiguously in order")

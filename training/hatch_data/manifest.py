@@ -77,7 +77,8 @@ def write_status(root: Path, count: int, finished: bool, detail: str = "") -> No
     tmp = root / f".STATUS.txt.{os.getpid()}.tmp"
     tmp.write_text(
         f"samples: {count}\nfinished: {'yes' if finished else 'no'}\n"
-        f"updated: {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n" + (detail + "\n" if detail else ""),
+        f"updated: {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n"
+        + (detail + "\n" if detail else ""),
         encoding="utf-8",
     )
     os.replace(tmp, root / "STATUS.txt")

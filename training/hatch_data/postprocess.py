@@ -48,8 +48,15 @@ def masks(passes: Passes, light_z: float, bp: Breakpoints) -> dict[str, np.ndarr
     mid = obj & (p >= bp.midtone) & ~hi
     sha = obj & ~hi & ~mid
     shw = ground & (p < bp.shadow * max(light_z, 1e-3))
-    return {"obj": obj, "ground": ground, "hi": hi, "mid": mid, "sha": sha, "shw": shw,
-            "white": obj & (p >= bp.white)}
+    return {
+        "obj": obj,
+        "ground": ground,
+        "hi": hi,
+        "mid": mid,
+        "sha": sha,
+        "shw": shw,
+        "white": obj & (p >= bp.white),
+    }
 
 
 def tone_map(m: dict[str, np.ndarray], background: str, shadows: bool) -> np.ndarray:

@@ -14,8 +14,16 @@ import numpy as np
 from daemon.imageio import load_image, save_png, to_gray_on_white
 from training.hatch_data import manifest
 
-COLUMNS = (("CNT", "cnt"), ("ILL", "ill"), ("HI", "hi"), ("MID", "mid"), ("SHA", "sha"),
-           ("SHW", "shw"), ("SK", "sk"), ("DIF", "dif"))
+COLUMNS = (
+    ("CNT", "cnt"),
+    ("ILL", "ill"),
+    ("HI", "hi"),
+    ("MID", "mid"),
+    ("SHA", "sha"),
+    ("SHW", "shw"),
+    ("SK", "sk"),
+    ("DIF", "dif"),
+)
 
 
 class PreviewError(ValueError):
@@ -26,7 +34,9 @@ def pick(root: Path, rows: int, seed: int = 0) -> list[dict]:
     """Up to `rows` samples, spread over the subsets present (seeded)."""
     records = manifest.read_jsonl(root / manifest.MANIFEST)
     if not records:
-        raise PreviewError(f"{root} has no {manifest.MANIFEST} with samples; run `dhi synth --out {root}` first")
+        raise PreviewError(
+            f"{root} has no {manifest.MANIFEST} with samples; run `dhi synth --out {root}` first"
+        )
     rng = random.Random(seed)
     by_subset: dict[int, list[dict]] = {}
     for r in records:
@@ -51,7 +61,9 @@ def grid(root: Path, rows: int = 6, cell: int = 128, seed: int = 0) -> np.ndarra
     for c, (label, _) in enumerate(COLUMNS):
         x = gap + c * (cell + gap)
         (tw, _), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
-        cv2.putText(out, label, (x + (cell - tw) // 2, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, 0, 1, cv2.LINE_AA)
+        cv2.putText(
+            out, label, (x + (cell - tw) // 2, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, 0, 1, cv2.LINE_AA
+        )
     for r, rec in enumerate(samples):
         y = header + gap + r * (cell + gap)
         for c, (_, name) in enumerate(COLUMNS):

@@ -142,14 +142,16 @@ def plan(cfg: SynthConfig, work: Path | None = None) -> Plan:
                 else:
                     pending.append([p, str(work / sample_id(k, s, p))])
             if pending:
-                scenes.append({
-                    "key": f"s{k}-{s:05d}",
-                    "subset": k,
-                    "scene": s,
-                    "seed": scene_seed(cfg.seed, k, s),
-                    "grammar": {**cfg.grammar, "max_solids": k},
-                    "poses": pending,
-                })
+                scenes.append(
+                    {
+                        "key": f"s{k}-{s:05d}",
+                        "subset": k,
+                        "scene": s,
+                        "seed": scene_seed(cfg.seed, k, s),
+                        "grammar": {**cfg.grammar, "max_solids": k},
+                        "poses": pending,
+                    }
+                )
     return Plan(scenes, total, done)
 
 
@@ -163,7 +165,10 @@ class Writer:
         # Textures are drawn for 256² images: scale them with the image so strokes keep their
         # size relative to the object (recorded in meta.json as texture.scale).
         self.texture_scale = cfg.size / TAM_REFERENCE_SIZE
-        self.textures = {name: scale_textures(load_texture_set(name), self.texture_scale) for name in cfg.textures}
+        self.textures = {
+            name: scale_textures(load_texture_set(name), self.texture_scale)
+            for name in cfg.textures
+        }
         self.shard_manifest = manifest.shard_manifest(cfg.out, cfg.shard, cfg.shards)
         self.shard_manifest.parent.mkdir(parents=True, exist_ok=True)
         self.rejects = cfg.out / "rejects.jsonl"
@@ -192,11 +197,18 @@ class Writer:
             f.flush()
 
     def reject(self, event: dict[str, Any]) -> None:
-        log.info("rejected composite %s attempt %s (%s): %s", event["scene"], event["attempt"], event["prefix"], event["reason"])
+        log.info(
+            "rejected composite %s attempt %s (%s): %s",
+            event["scene"],
+            event["attempt"],
+            event["prefix"],
+            event["reason"],
+        )
         with self.rejects.open("a", encoding="utf-8") as f:
             f.write(json.dumps(event) + "\n")
 
     def pose(self, spec: dict[str, Any], event: dict[str, Any]) -> None:
+        t_start = time.perf_counter()
         cfg = self.cfg
         pose = event["pose"]
         k, s, p = spec["subset"], spec["scene"], pose["index"]
@@ -218,8 +230,14 @@ class Writer:
                 "is the scratch disk full? (--work-dir chooses another)"
             ) from None
         images = sample_images(
-            passes, pose["light_azimuth"], pose["light_elevation"], pose["light_world"][2],
-            tex, offset, cfg.background, cfg.shadows,
+            passes,
+            pose["light_azimuth"],
+            pose["light_elevation"],
+            pose["light_world"][2],
+            tex,
+            offset,
+            cfg.background,
+            cfg.shadows,
         )
         meta = {
             "id": sid,
@@ -234,9 +252,19 @@ class Writer:
             "attempt": event["attempt"],
             "rejects": event["rejects"],
             "solid": event["stats"],
-            "camera": {key: pose[key] for key in (
-                "camera_azimuth_deg", "camera_polar_deg", "distance", "target", "location", "right",
-                "lens_mm", "sensor_mm")},
+            "camera": {
+                key: pose[key]
+                for key in (
+                    "camera_azimuth_deg",
+                    "camera_polar_deg",
+                    "distance",
+                    "target",
+                    "location",
+                    "right",
+                    "lens_mm",
+                    "sensor_mm",
+                )
+            },
             "light": {
                 "azimuth": pose["light_azimuth"],
                 "elevation": pose["light_elevation"],
@@ -244,11 +272,19 @@ class Writer:
                 "convention": "daemon.hatch.light: azimuth about world up, 0 = camera right on "
                 "the ground, 90 = away from the camera; elevation above the ground; degrees",
             },
-            "texture": {"name": texture if not Path(texture).is_dir() else Path(texture).name,
-                        "source": texture, "offset": list(offset), "scale": self.texture_scale},
+            "texture": {
+                "name": texture if not Path(texture).is_dir() else Path(texture).name,
+                "source": texture,
+                "offset": list(offset),
+                "scale": self.texture_scale,
+            },
             "variant": {"background": cfg.background, "shadows": cfg.shadows},
             "breakpoints": asdict(Breakpoints()),
-            "render": {"engine": "CYCLES", "samples": cfg.samples, "blender": ".".join(map(str, self.blender.version))},
+            "render": {
+                "engine": "CYCLES",
+                "samples": cfg.samples,
+                "blender": ".".join(map(str, self.blender.version)),
+            },
         }
         final = cfg.out / sample_dir(k, s, p)
         tmp = cfg.out / ".tmp" / f"{sid}.{os.getpid()}"
@@ -258,7 +294,9 @@ class Writer:
             tmp.mkdir(parents=True)
             for name, img in images.items():
                 save_png(tmp / f"{name}.png", img)
-            (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True), encoding="utf-8")
+            (tmp / "meta.json").write_text(
+                json.dumps(meta, indent=1, sort_keys=True), encoding="utf-8"
+            )
             final.parent.mkdir(parents=True, exist_ok=True)
             if final.exists():  # another worker of a racing run finished it first
                 shutil.rmtree(tmp)
@@ -278,8 +316,16 @@ class Writer:
             work = Path(event["dir"])
             shutil.rmtree(work, ignore_errors=True)
         self.written += 1
-        self.timings.append({"build_s": event["build_s"], "boolean_s": event["boolean_s"],
-                             "render_s": event["render_s"], "n_leaves": event["composite"]["n_leaves"]})
+        self.timings.append(
+            {
+                "scene": event["scene"],
+                "build_s": event["build_s"],
+                "boolean_s": event["boolean_s"],
+                "render_s": event["render_s"],
+                "post_s": time.perf_counter() - t_start,
+                "n_leaves": event["composite"]["n_leaves"],
+            }
+        )
         if time.monotonic() - self._last_merge > 20.0:
             self.merge(finished=False)
 
@@ -316,7 +362,14 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
     if not pl.scenes:
         shutil.rmtree(work, ignore_errors=True)
         count = writer.merge(finished=True)
-        return {"total": pl.total, "done_before": pl.done, "written": 0, "repaired": repaired, "count": count, "timings": []}
+        return {
+            "total": pl.total,
+            "done_before": pl.done,
+            "written": 0,
+            "repaired": repaired,
+            "count": count,
+            "timings": [],
+        }
     nworkers = max(1, min(cfg.workers, len(pl.scenes)))
     chunks = [pl.scenes[w::nworkers] for w in range(nworkers)]
     specs = {sc["key"]: sc for sc in pl.scenes}
@@ -328,15 +381,23 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
     try:
         for w, chunk in enumerate(chunks):
             job = {
-                "size": cfg.size, "samples": cfg.samples, "line_px": line_px,
-                "max_attempts": cfg.max_attempts, "pose": {}, "scenes": chunk, "threads": 1,
+                "size": cfg.size,
+                "samples": cfg.samples,
+                "line_px": line_px,
+                "max_attempts": cfg.max_attempts,
+                "pose": {},
+                "scenes": chunk,
+                "threads": 1,
             }
             job_path = jobdir / f"worker{w}.json"
             job_path.write_text(json.dumps(job), encoding="utf-8")
             logf = (jobdir / f"worker{w}.log").open("w", encoding="utf-8")
             proc = subprocess.Popen(
                 blender.command("render_shad3s.py", str(job_path)),
-                stdout=subprocess.PIPE, stderr=logf, text=True, bufsize=1,
+                stdout=subprocess.PIPE,
+                stderr=logf,
+                text=True,
+                bufsize=1,
             )
             procs.append(proc)
             threading.Thread(target=_reader, args=(proc, w, events), daemon=True).start()
@@ -356,7 +417,9 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
                 if progress is not None:
                     progress.update(len(specs[ev["scene"]]["poses"]))
             elif kind == "error":
-                raise SynthError(f"Blender worker {w} failed: {ev['message']} (log: {jobdir}/worker{w}.log)")
+                raise SynthError(
+                    f"Blender worker {w} failed: {ev['message']} (log: {jobdir}/worker{w}.log)"
+                )
             elif kind == "exit":
                 running -= 1
                 if ev["code"] not in (0, None):
@@ -374,13 +437,26 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
     shutil.rmtree(work, ignore_errors=True)  # kept above on errors: the worker logs are there
     count = writer.merge(finished=finished)
     return {
-        "total": pl.total, "done_before": pl.done, "written": writer.written, "repaired": repaired,
-        "count": count, "failed_scenes": failed_scenes, "timings": writer.timings,
+        "total": pl.total,
+        "done_before": pl.done,
+        "written": writer.written,
+        "repaired": repaired,
+        "count": count,
+        "failed_scenes": failed_scenes,
+        "timings": writer.timings,
     }
 
 
-def stage_summary(timings: list[dict[str, float]]) -> dict[str, float]:
+def stage_summary(timings: list[dict[str, Any]]) -> dict[str, float]:
+    """Mean seconds per sample for each stage; a scene's build and booleans are shared by
+    its poses, so they are spread over them."""
     if not timings:
         return {}
-    arr = {k: np.array([t[k] for t in timings]) for k in ("build_s", "boolean_s", "render_s")}
-    return {k: float(v.mean()) for k, v in arr.items()}
+    scenes = {t["scene"]: t for t in timings}
+    n = len(timings)
+    return {
+        "build_s": sum(t["build_s"] for t in scenes.values()) / n,
+        "boolean_s": sum(t["boolean_s"] for t in scenes.values()) / n,
+        "render_s": float(np.mean([t["render_s"] for t in timings])),
+        "post_s": float(np.mean([t["post_s"] for t in timings])),
+    }

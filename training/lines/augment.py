@@ -25,7 +25,10 @@ class Geometry:
 
 def random_geometry(rng: np.random.Generator, size: int) -> Geometry:
     return Geometry(
-        shift=(float(rng.uniform(-size / 20, size / 20)), float(rng.uniform(-size / 20, size / 20))),
+        shift=(
+            float(rng.uniform(-size / 20, size / 20)),
+            float(rng.uniform(-size / 20, size / 20)),
+        ),
         flip=bool(rng.random() < 0.5),
         angle=float(rng.uniform(-2 * np.pi / 20, 2 * np.pi / 20)),
         scale=float(1.0 + rng.uniform(-1 / 20, 1 / 20)),

@@ -87,7 +87,9 @@ def _zigzag(rng: np.random.Generator, start: np.ndarray) -> np.ndarray:
     across = np.array([-along[1], along[0]])
     step = rng.uniform(0.04, 0.1)
     amp = rng.uniform(0.04, 0.12)
-    return np.array([start + i * step * along + (amp if i % 2 else -amp) * across for i in range(n)])
+    return np.array(
+        [start + i * step * along + (amp if i % 2 else -amp) * across for i in range(n)]
+    )
 
 
 def _attach(rng: np.random.Generator, stroke: np.ndarray, previous: list[np.ndarray]) -> np.ndarray:

@@ -8,7 +8,7 @@ like letters in handwriting; every glyph in it comes from the sample's split.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from training.lines.splits import check_split, split_of
 FONTS = ("futural", "rowmans", "scripts", "greek", "cyrillic")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _font_glyphs(font: str) -> dict[str, list[np.ndarray]]:
     from HersheyFonts import HersheyFonts
 
@@ -32,7 +32,7 @@ def _font_glyphs(font: str) -> dict[str, list[np.ndarray]]:
     return glyphs
 
 
-@lru_cache(maxsize=None)
+@cache
 def glyph_ids(split: str) -> tuple[str, ...]:
     """All `font/U+XXXX` glyph ids in a split, in a fixed order."""
     check_split(split)

@@ -9,7 +9,7 @@ share their kanji's split, so no kanji leaks between splits through a variant.
 from __future__ import annotations
 
 import importlib.metadata
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +36,7 @@ def kanji_dir() -> Path:
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def kanji_files(split: str) -> tuple[str, ...]:
     check_split(split)
     names = sorted(p.name for p in kanji_dir().glob("*.svg"))

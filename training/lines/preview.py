@@ -35,8 +35,9 @@ def preview(
 ) -> np.ndarray:
     from training.lines.sample import make_sample
 
+    # Spread the indices: the first kanji files are punctuation and digits.
     samples = [
-        make_sample(src, split, i, size, augment=augment, seed=seed)
+        make_sample(src, split, 101 * i + 7, size, augment=augment, seed=seed)
         for src in sources
         for i in range(per_source)
     ]
@@ -61,7 +62,9 @@ def run_preview(args: argparse.Namespace) -> int:
         print("dhi preview-lines: --per-source must be between 1 and 64", file=sys.stderr)
         return 2
     try:
-        img = preview(sources, args.split, args.per_source, args.size, args.seed, not args.no_augment)
+        img = preview(
+            sources, args.split, args.per_source, args.size, args.seed, not args.no_augment
+        )
     except (SampleError, ValueError) as exc:
         print(f"dhi preview-lines: {exc}", file=sys.stderr)
         return 2

@@ -44,7 +44,9 @@ def coverage(
         pts = np.round(((stroke + 0.5) * ss - 0.5) * (1 << _SHIFT)).astype(np.int32)
         thick = np.maximum(1, np.round(width * ss)).astype(np.int32)
         if len(pts) == 1:
-            cv2.circle(layer, tuple(pts[0]), int(thick[0]) << (_SHIFT - 1), 255, -1, cv2.LINE_8, _SHIFT)
+            cv2.circle(
+                layer, tuple(pts[0]), int(thick[0]) << (_SHIFT - 1), 255, -1, cv2.LINE_8, _SHIFT
+            )
         for i in range(len(pts) - 1):
             t = int((thick[i] + thick[i + 1] + 1) // 2)
             cv2.line(layer, tuple(pts[i]), tuple(pts[i + 1]), 255, t, cv2.LINE_8, _SHIFT)

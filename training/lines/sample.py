@@ -76,7 +76,9 @@ def make_sample(
     if index < 0:
         raise SampleError(f"sample index {index} is negative")
     if pen_width is not None and not (0.5 <= pen_width <= size / 8):
-        raise SampleError(f"pen width {pen_width} px is outside 0.5..{size / 8:g} for a {size}-px canvas")
+        raise SampleError(
+            f"pen width {pen_width} px is outside 0.5..{size / 8:g} for a {size}-px canvas"
+        )
     raw, drawing_id = source_drawing(source, split, index)
     rng = np.random.default_rng(stable_seed("sample", source, split, index, seed))
     width = sample_pen_width(rng, size) if pen_width is None else float(pen_width)

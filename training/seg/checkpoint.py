@@ -35,7 +35,9 @@ def load(path: Path) -> dict[str, Any]:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means a corrupt file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"checkpoint {path} is corrupt or not a checkpoint: {first}") from None
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt or not a checkpoint: {first}"
+        ) from None
     if not isinstance(data, dict) or "model" not in data or "spec" not in data:
         raise CheckpointError(
             f"checkpoint {path} is not a segmentation checkpoint (no model/spec inside)"

@@ -80,8 +80,12 @@ class LinesDataset(Dataset):
             ys, xs = np.nonzero(labels)
             if len(ys) and rng.random() < 0.85:
                 k = int(rng.integers(len(ys)))
-                y0 = int(np.clip(ys[k] - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, self.size - c))
-                x0 = int(np.clip(xs[k] - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, self.size - c))
+                y0 = int(
+                    np.clip(ys[k] - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, self.size - c)
+                )
+                x0 = int(
+                    np.clip(xs[k] - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, self.size - c)
+                )
             else:
                 y0, x0 = (int(v) for v in rng.integers(0, self.size - c + 1, 2))
             image = image[y0 : y0 + c, x0 : x0 + c]
@@ -97,7 +101,9 @@ def fixed_set(
     """A fixed list of whole samples (validation / test): same images every time."""
     check_sources(sources)
     if per_source < 1:
-        raise DataConfigError(f"the {split} set needs at least 1 sample per source, not {per_source}")
+        raise DataConfigError(
+            f"the {split} set needs at least 1 sample per source, not {per_source}"
+        )
     return [
         make_sample(src, split, i, size, augment=True, seed=seed)
         for src in sources

@@ -21,7 +21,11 @@ import torch
 
 from training.lines.sample import SOURCES, LineSample
 
-PEN_BANDS = ((1.0, 2.5, "thin 1-2.5 px"), (2.5, 5.0, "medium 2.5-5 px"), (5.0, 10.01, "thick 5-10 px"))
+PEN_BANDS = (
+    (1.0, 2.5, "thin 1-2.5 px"),
+    (2.5, 5.0, "medium 2.5-5 px"),
+    (5.0, 10.01, "thick 5-10 px"),
+)
 LOSS_NAMES = {"mwx": "MWX", "xent": "XENT", "balanced": "Balanced XENT"}
 
 
@@ -62,7 +66,9 @@ def load_candidate(ref: str) -> Candidate:
     except WeightsError as exc:
         raise EvalError(f"{exc} (give a checkpoint path or a name in daemon/weights/)") from None
     loss = seg.card.get("loss", "?")
-    return Candidate(_arch(seg.spec), LOSS_NAMES.get(loss, loss), seg.model, seg.spec, f"weights:{ref}")
+    return Candidate(
+        _arch(seg.spec), LOSS_NAMES.get(loss, loss), seg.model, seg.spec, f"weights:{ref}"
+    )
 
 
 def _arch(spec: Any) -> str:
@@ -72,7 +78,9 @@ def _arch(spec: Any) -> str:
 
 
 @torch.no_grad()
-def predict_labels(model: torch.nn.Module, spec: Any, images: np.ndarray, batch: int = 8) -> np.ndarray:
+def predict_labels(
+    model: torch.nn.Module, spec: Any, images: np.ndarray, batch: int = 8
+) -> np.ndarray:
     """Argmax labels for N×H×W uint8 images, padding with paper to a size the net takes."""
     from daemon.models.seg_unet import image_to_tensor
 
@@ -120,7 +128,9 @@ def pct(v: float) -> str:
     return "n/a" if v != v else f"{100 * v:.2f}%"
 
 
-def table_md(results: list[tuple[Candidate, dict[str, dict[str, float]]]], budget: str, n: int, split: str) -> str:
+def table_md(
+    results: list[tuple[Candidate, dict[str, dict[str, float]]]], budget: str, n: int, split: str
+) -> str:
     lines = [
         f"Segmentation on the {split} split ({n} samples), cf. Table 3.1",
         "",
@@ -177,7 +187,10 @@ def run_eval(args: argparse.Namespace) -> int:
     sources = [s.strip() for s in args.sources.split(",") if s.strip()]
     bad = [s for s in sources if s not in SOURCES]
     if not sources or bad:
-        print(f"dhi eval-seg: unknown or missing sources {bad}: use {','.join(SOURCES)}", file=sys.stderr)
+        print(
+            f"dhi eval-seg: unknown or missing sources {bad}: use {','.join(SOURCES)}",
+            file=sys.stderr,
+        )
         return 2
     if args.per_source < 1:
         print(
@@ -202,13 +215,19 @@ def run_eval(args: argparse.Namespace) -> int:
         "per_source": args.per_source,
         "sources": sources,
         "models": [
-            {"label": c.label, "loss": c.loss, "origin": c.origin, "spec": c.spec.as_json(), "metrics": g}
+            {
+                "label": c.label,
+                "loss": c.loss,
+                "origin": c.origin,
+                "spec": c.spec.as_json(),
+                "metrics": g,
+            }
             for c, g, _ in results
         ],
     }
     (out / "metrics.json").write_text(json.dumps(payload, indent=2))
     if args.grid > 0:
-        for i, (c, _, preds) in enumerate(results):
+        for i, (_, _, preds) in enumerate(results):
             name = "grid.png" if len(results) == 1 else f"grid_{i}.png"
             save_png(out / name, qualitative_grid(samples, preds, args.grid))
     print(table)

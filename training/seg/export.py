@@ -100,7 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     except checkpoint.CheckpointError as exc:
         print(f"export: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {WEIGHTS_DIR / (args.name + '.pt')} ({card['bytes']} bytes, sha256 {card['sha256'][:12]}…)")
+    print(
+        f"wrote {WEIGHTS_DIR / (args.name + '.pt')} ({card['bytes']} bytes, sha256 {card['sha256'][:12]}…)"
+    )
     return 0
 
 

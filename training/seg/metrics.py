@@ -36,7 +36,9 @@ def blob_centroids(mask: np.ndarray) -> np.ndarray:
     return cents[1:n].astype(np.float64).reshape(-1, 2)
 
 
-def vertex_matches(pred: np.ndarray, truth: np.ndarray, radius: float = 3.0) -> tuple[int, int, int]:
+def vertex_matches(
+    pred: np.ndarray, truth: np.ndarray, radius: float = 3.0
+) -> tuple[int, int, int]:
     """(recalled GT blobs, GT blobs, predicted blobs) for one image."""
     gt = blob_centroids(truth == 2)
     pr = blob_centroids(pred == 2)

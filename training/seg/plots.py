@@ -46,10 +46,16 @@ def plot_runs(runs: list[Path], out_dir: Path, prefix: str = "") -> list[Path]:
         steps = [r["step"] for r in val]
         label = _label(run)
         ax_iou.plot(steps, [100 * r["val"]["miou"] for r in val], label=f"{label} mIoU")
-        ax_iou.plot(steps, [100 * r["val"]["iou_vertex"] for r in val], "--", label=f"{label} vertex IoU")
+        ax_iou.plot(
+            steps, [100 * r["val"]["iou_vertex"] for r in val], "--", label=f"{label} vertex IoU"
+        )
         ax_loss.semilogy(steps, [r["val"]["xent"] for r in val], label=f"{label} xent")
     ax_iou.set(xlabel="step", ylabel="validation IoU (%)", title="Validation IoU (cf. Fig. 3.6)")
-    ax_loss.set(xlabel="step", ylabel="validation cross-entropy (log)", title="Validation loss (cf. Fig. 3.7)")
+    ax_loss.set(
+        xlabel="step",
+        ylabel="validation cross-entropy (log)",
+        title="Validation loss (cf. Fig. 3.7)",
+    )
     for ax in (ax_iou, ax_loss):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)

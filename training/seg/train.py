@@ -30,7 +30,7 @@ from torch.utils.data.distributed import DistributedSampler
 from daemon.models.seg_unet import NetSpec, SegUNet, image_to_tensor
 from training.lines.sample import LineSample
 from training.seg import checkpoint
-from training.seg.config import TrainConfig, load_config
+from training.seg.config import TrainConfig
 from training.seg.data import LinesDataset, fixed_set
 from training.seg.losses import class_weights, label_frequencies, seg_loss
 from training.seg.metrics import SegScore
@@ -63,6 +63,23 @@ class EpochSampler(Sampler[int]):
 
     def __len__(self) -> int:
         return len(self._order()) - self.skip
+
+
+def weights_finite(model: torch.nn.Module) -> bool:
+    return all(
+        bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()
+    )
+
+
+def nan_message(value: float, step: int, last_path: Path, cfg: TrainConfig) -> str:
+    if last_path.exists():
+        kept = f"{last_path} (step {torch.load(last_path, weights_only=True)['step']})"
+    else:
+        kept = "none (no checkpoint was written yet)"
+    return (
+        f"the loss became {value} at step {step}; training stopped. The last good checkpoint is "
+        f"{kept}. Lower optim.lr (now {cfg.optim.lr}) or set optim.clip, then rerun to resume."
+    )
 
 
 def pick_device(name: str) -> torch.device:
@@ -98,7 +115,9 @@ def make_optimizer(cfg: TrainConfig, params: Any) -> torch.optim.Optimizer:
 
 def estimate_omega(cfg: TrainConfig) -> torch.Tensor:
     """Eq. 3.2's class weights from the label frequencies of a fixed batch of training samples."""
-    ds = LinesDataset("train", cfg.data.freq_samples, cfg.data.sources, cfg.data.size, None, seed=cfg.run.seed)
+    ds = LinesDataset(
+        "train", cfg.data.freq_samples, cfg.data.sources, cfg.data.size, None, seed=cfg.run.seed
+    )
     labels = torch.stack([ds[i][1] for i in range(len(ds))])
     return class_weights(label_frequencies(labels))
 
@@ -119,7 +138,9 @@ def evaluate(
     tot_obj = tot_xent = 0.0
     for i in range(0, len(samples), batch):
         chunk = samples[i : i + batch]
-        x = image_to_tensor(torch.from_numpy(np.stack([s.image for s in chunk])))[:, None].to(device)
+        x = image_to_tensor(torch.from_numpy(np.stack([s.image for s in chunk])))[:, None].to(
+            device
+        )
         y = torch.from_numpy(np.stack([s.labels for s in chunk]).astype(np.int64)).to(device)
         logits = model(x)
         tot_obj += float(seg_loss(loss_kind, logits, y, omega)) * len(chunk)
@@ -153,19 +174,22 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         import torch.distributed as dist
 
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        rank, world = dist.get_rank(), dist.get_world_size()
+        rank = dist.get_rank()
         if device.type == "cuda":
             torch.cuda.set_device(device)
     else:
-        rank, world = 0, 1
+        rank = 0
     main = rank == 0
     torch.set_num_threads(cfg.run.threads)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = True  # fixed crop size: let cuDNN pick its kernels
     torch.manual_seed(cfg.run.seed + rank)
     out = Path(cfg.run.out)
     last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "metrics.jsonl"
 
     model = SegUNet(cfg.net).to(device)
-    if distributed:
+    if distributed and device.type == "cuda":
+        # BatchNorm statistics over the global batch (SyncBatchNorm needs GPUs).
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     optim = make_optimizer(cfg, model.parameters())
     step, epoch, batch_in_epoch = 0, 0, 0
@@ -197,12 +221,21 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     else:
         omega = estimate_omega(cfg)
     net = (
-        torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
+        torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device] if device.type == "cuda" else None
+        )
         if distributed
         else model
     )
 
-    ds = LinesDataset("train", cfg.data.epoch_size, cfg.data.sources, cfg.data.size, cfg.data.crop, seed=cfg.run.seed)
+    ds = LinesDataset(
+        "train",
+        cfg.data.epoch_size,
+        cfg.data.sources,
+        cfg.data.size,
+        cfg.data.crop,
+        seed=cfg.run.seed,
+    )
     sampler = EpochSampler(len(ds), cfg.run.seed, distributed)
     val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
 
@@ -227,7 +260,13 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     log = open(log_path, "a") if main else None  # noqa: SIM115 - closed in finally
     t_start = time.time()
     t_ckpt = time.time()
-    bar = tqdm(total=cfg.optim.steps, initial=step, disable=not main or quiet, desc=cfg.run.name, unit="step")
+    bar = tqdm(
+        total=cfg.optim.steps,
+        initial=step,
+        disable=not main or quiet,
+        desc=cfg.run.name,
+        unit="step",
+    )
     running: list[float] = []
 
     def write(record: dict[str, Any]) -> None:
@@ -238,7 +277,14 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     def validate_now() -> None:
         nonlocal best
         metrics = evaluate(model, val, device, cfg.loss.kind, omega)
-        write({"step": step, "epoch": epoch, "time": elapsed_before + time.time() - t_start, "val": metrics})
+        write(
+            {
+                "step": step,
+                "epoch": epoch,
+                "time": elapsed_before + time.time() - t_start,
+                "val": metrics,
+            }
+        )
         bar.set_postfix(miou=f"{metrics['miou']:.4f}", vtx=f"{metrics['iou_vertex']:.3f}")
         if metrics["miou"] > best.get("miou", -1.0):
             best = {**metrics, "step": step}
@@ -265,12 +311,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                 logits = net(x)
                 loss = seg_loss(cfg.loss.kind, logits, y, omega)
                 if not torch.isfinite(loss):
-                    kept = f"{last_path} (step {torch.load(last_path, weights_only=True)['step']})" if last_path.exists() else "none was written yet"
-                    raise TrainingStopped(
-                        f"the loss became {float(loss)} at step {step}; training stopped. "
-                        f"The last good checkpoint is {kept}. Lower optim.lr "
-                        f"(now {cfg.optim.lr}) or set optim.clip, then rerun to resume."
-                    )
+                    raise TrainingStopped(nan_message(float(loss.detach()), step, last_path, cfg))
                 optim.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.optim.clip > 0:
@@ -279,28 +320,51 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                 step += 1
                 batch_in_epoch += 1
                 running.append(loss.item())
+                elapsed = elapsed_before + time.time() - t_start
+                stop_now = bool(stop_signal) or (
+                    cfg.run.max_minutes > 0 and elapsed > cfg.run.max_minutes * 60
+                )
+                if distributed:
+                    # Every rank must stop at the same step, or the others hang in all-reduce.
+                    flag = torch.tensor([float(stop_now)], device=device)
+                    torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+                    stop_now = bool(flag.item())
                 if main:
                     bar.update(1)
                     if step % cfg.run.log_every == 0:
-                        write({"step": step, "epoch": epoch, "time": elapsed_before + time.time() - t_start,
-                               "loss": float(np.mean(running)), "lr": optim.param_groups[0]["lr"]})
+                        write(
+                            {
+                                "step": step,
+                                "epoch": epoch,
+                                "time": elapsed,
+                                "loss": float(np.mean(running)),
+                                "lr": optim.param_groups[0]["lr"],
+                            }
+                        )
                         bar.set_description(f"{cfg.run.name} loss {np.mean(running):.4f}")
                         running.clear()
                     if step % cfg.run.val_every == 0 or step == cfg.optim.steps:
                         validate_now()
                         _plots(out)
-                    elapsed = elapsed_before + time.time() - t_start
-                    out_of_time = cfg.run.max_minutes > 0 and elapsed > cfg.run.max_minutes * 60
-                    if time.time() - t_ckpt > cfg.run.checkpoint_minutes * 60 or out_of_time or stop_signal:
+                    if time.time() - t_ckpt > cfg.run.checkpoint_minutes * 60 or stop_now:
+                        if not weights_finite(model):
+                            # Never overwrite the last good checkpoint with broken weights.
+                            raise TrainingStopped(nan_message(float("nan"), step, last_path, cfg))
                         checkpoint.save(last_path, payload())
                         t_ckpt = time.time()
-                    if out_of_time or stop_signal:
-                        reason = "signal" if stop_signal else f"time budget of {cfg.run.max_minutes} min"
-                        print(f"\nstopping at step {step} ({reason}); resume by rerunning", file=sys.stderr)
+                if stop_now:
+                    if main:
+                        reason = (
+                            "signal" if stop_signal else f"time budget of {cfg.run.max_minutes} min"
+                        )
+                        print(
+                            f"\nstopping at step {step} ({reason}); resume by rerunning",
+                            file=sys.stderr,
+                        )
                         if not stop_signal:
                             validate_now()
                             _plots(out)
-                        return best
+                    return best
                 if step >= cfg.optim.steps:
                     break
             else:
@@ -313,7 +377,9 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     except KeyboardInterrupt:
         if main:
             checkpoint.save(last_path, payload())
-            print(f"\ninterrupted at step {step}; saved {last_path}; rerun to resume", file=sys.stderr)
+            print(
+                f"\ninterrupted at step {step}; saved {last_path}; rerun to resume", file=sys.stderr
+            )
         raise
     finally:
         bar.close()

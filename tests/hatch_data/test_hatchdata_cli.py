@@ -1,0 +1,127 @@
+"""`dhi synth` / `dhi synth-preview` answer bad input with a clear message (no traceback)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+from pathlib import Path
+
+import pytest
+
+from daemon.cli import main
+
+HAS_BLENDER = shutil.which("blender") is not None
+
+
+def _run(capsys: pytest.CaptureFixture, *argv: str) -> tuple[int, str]:
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:  # argparse rejects a bad value with exit code 2
+        code = int(exc.code or 0)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+@pytest.mark.parametrize("k", ["0", "7", "1-9", "x"])
+def test_hatchdata_subset_out_of_range(
+    capsys: pytest.CaptureFixture, tmp_path: Path, k: str
+) -> None:
+    code, err = _run(capsys, "synth", "--subset", k, "--out", str(tmp_path))
+    assert code == 2 and "1..6" in err
+
+
+def test_hatchdata_invalid_pmf(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    code, err = _run(
+        capsys, "synth", "--subset", "2", "--out", str(tmp_path), "--pmf", "2/7,2/7,2/35,1/35,1/35"
+    )
+    assert code == 2 and "needs 6 values" in err
+    code, err = _run(
+        capsys, "synth", "--subset", "2", "--out", str(tmp_path), "--orientation-pmf", "1,1,1,1,1,1"
+    )
+    assert code == 2 and "sums to 6" in err
+
+
+def test_hatchdata_wrong_texture_folder(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    (tmp_path / "tex").mkdir()
+    (tmp_path / "tex" / "tone1.png").write_bytes(b"no")
+    code, err = _run(
+        capsys,
+        "synth",
+        "--subset",
+        "1",
+        "--out",
+        str(tmp_path / "o"),
+        "--texture",
+        str(tmp_path / "tex"),
+    )
+    assert code == 2 and "tone1..tone4" in err
+
+
+def test_hatchdata_blender_missing(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    code, err = _run(
+        capsys,
+        "synth",
+        "--subset",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--blender",
+        str(tmp_path / "nope"),
+    )
+    assert code == 3 and "Blender not found" in err and "apt-get install" in err
+
+
+def _fake_blender(tmp_path: Path, version: str) -> Path:
+    # A stand-in for an old Blender binary: it only answers --version, as Blender does.
+    path = tmp_path / f"blender-{version}"
+    path.write_text(f"#!/bin/sh\necho 'Blender {version}'\n")
+    path.chmod(path.stat().st_mode | stat.S_IXUSR)
+    return path
+
+
+def test_hatchdata_blender_too_old_or_new(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    code, err = _run(
+        capsys,
+        "synth",
+        "--subset",
+        "1",
+        "--out",
+        str(tmp_path / "o"),
+        "--blender",
+        str(_fake_blender(tmp_path, "2.79")),
+    )
+    assert code == 3 and "too old" in err
+    code, err = _run(
+        capsys,
+        "synth",
+        "--subset",
+        "1",
+        "--out",
+        str(tmp_path / "o"),
+        "--blender",
+        str(_fake_blender(tmp_path, "4.5.1")),
+    )
+    assert code == 3 and "too new" in err
+
+
+@pytest.mark.skipif(not HAS_BLENDER, reason="needs Debian's blender")
+def test_hatchdata_unwritable_output(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    code, err = _run(capsys, "synth", "--subset", "1", "--out", str(blocker / "data"))
+    assert code == 4 and "not writable" in err
+    if os.geteuid() != 0:  # root ignores permission bits
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        code, err = _run(capsys, "synth", "--subset", "1", "--out", str(ro))
+        assert code == 4 and "not writable" in err
+
+
+def test_hatchdata_preview_bad_dir(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
+    code, err = _run(capsys, "synth-preview", str(tmp_path / "none"))
+    assert code == 2 and "not a folder" in err
+    code, err = _run(capsys, "synth-preview", str(tmp_path))
+    assert code == 2 and "dhi synth" in err

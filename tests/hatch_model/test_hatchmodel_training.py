@@ -1,0 +1,126 @@
+"""Training on the committed SHAD3S fixture: data, a real loss-lowering step, resume, export."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from training.hatch.config import ConfigError, TrainConfig, load_config
+from training.hatch.dataset import Shad3sDataset
+from training.hatch.train import Trainer
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "shad3s"
+TINY = {"variant": "dm", "ngf": 8, "ndf": 8, "depth": 4}
+
+
+def tiny_config(**kw) -> TrainConfig:
+    base = dict(
+        data=str(FIXTURE),
+        size=64,
+        batch=2,
+        iterations=4,
+        model=dict(TINY),
+        log_every=2,
+        sample_every=0,
+        ckpt_every=0,
+        threads=1,
+        curriculum=[1, 2, 3, 4, 5, 6],
+    )
+    base.update(kw)
+    return TrainConfig.from_dict(base)
+
+
+def test_hatchmodel_dataset_reads_the_format() -> None:
+    data = Shad3sDataset(FIXTURE, "train", size=64, masks=True)
+    assert len(data) > 0 and data.available_subsets()[0] == 1
+    s = data.load(0, rng=np.random.default_rng(0))
+    assert s["cnt"].shape == (1, 64, 64) and s["ill"].shape == (1, 64, 64)
+    assert s["tex"].shape == (4, 64, 64) and s["masks"].shape == (4, 64, 64)
+    for v in s.values():
+        assert v.dtype == np.float32 and v.min() >= -1.0 and v.max() <= 1.0
+    # texture windows are random crops: two draws differ
+    other = data.load(0, rng=np.random.default_rng(1))
+    assert not np.array_equal(s["tex"], other["tex"])
+    assert set(data.indices_upto(1)) < set(range(len(data)))
+    held = Shad3sDataset(FIXTURE, "test", size=64)
+    assert len(held) > 0 and not {e.id for e in held.entries} & {e.id for e in data.entries}
+
+
+@pytest.mark.parametrize("variant", ["dm", "sp"])
+def test_hatchmodel_real_training_steps_lower_the_loss(tmp_path: Path, variant: str) -> None:
+    torch.manual_seed(0)
+    cfg = tiny_config(model={**TINY, "variant": variant}, lr=1e-3)
+    trainer = Trainer(cfg, tmp_path / "run")
+    batch = trainer._tensors(trainer.data.batch([0, 1]))
+    run = trainer.runs[0]
+    first = trainer.step_run(run, batch)
+    for _ in range(14):
+        last = trainer.step_run(run, batch)
+    assert {"d", "g_adv", "l1"} <= set(first)
+    assert last["l1"] < first["l1"]
+
+
+def test_hatchmodel_curriculum_goes_from_one_to_six_solids(tmp_path: Path) -> None:
+    trainer = Trainer(tiny_config(iterations=60), tmp_path / "run")
+    stages = []
+    for it in (0, 15, 30, 59):
+        trainer.iteration = it
+        stages.append(trainer.stage())
+        assert all(trainer.data.entries[i].subset <= stages[-1] for i in trainer.pool())
+    assert stages[0] == 1 and stages[-1] == 6 and stages == sorted(stages)
+
+
+def test_hatchmodel_checkpoint_resumes_and_exports(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cfg = tiny_config(baseline=True, sample_every=2, ckpt_every=2)
+    t1 = Trainer(cfg, out)
+    t1.cfg.iterations = 2
+    t1.train(show_progress=False)
+    assert (out / "ckpt_last.pt").exists() and list((out / "samples").glob("*.png"))
+    t2 = Trainer(tiny_config(baseline=True), out)
+    t2.resume(out / "ckpt_last.pt")
+    assert t2.iteration == 2 and [r.name for r in t2.runs] == ["gan", "l1"]
+    t2.train(show_progress=False)
+    assert t2.iteration == 4
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert lines[-1]["iter"] == 4 and "l1/l1" in lines[-1] and "gan/g_adv" in lines[-1]
+
+    from daemon.hatch.infer import HatchModel
+    from daemon.weights import load_state
+    from training.hatch.export import export
+
+    wdir = tmp_path / "weights"
+    card_path = export(out / "ckpt_last.pt", "hatch_dm", weights_dir=wdir, command="test")
+    card = json.loads(card_path.read_text())
+    assert card["dtype"] == "float16" and card["net"]["ngf"] == 8 and card["sha256"]
+    assert card["data"]["manifest_sha256"] and card["training"]["iterations"] == 4
+    state, card2 = load_state("hatch_dm", wdir)
+    assert all(v.dtype == torch.float16 for v in state.values() if v.is_floating_point())
+    model = HatchModel.from_state(state, card2)
+    x = np.ones((1, 1, 64, 64), np.float32)
+    t = np.ones((1, 4, 64, 64), np.float32)
+    torch_out = model.run(x, x, t, None)["sketch"]
+    model.use_onnx(str(wdir / card["onnx"]["file"]), threads=1)
+    onnx_out = model.run(x, x, t, None)["sketch"]
+    assert np.abs(torch_out - onnx_out).max() < 1e-3  # the ONNX copy is the same network
+    noisy = model.run(x, x, t, 5)["sketch"]
+    assert noisy.shape == torch_out.shape
+
+
+def test_hatchmodel_config_errors_are_specific(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="unknown config keys"):
+        TrainConfig.from_dict({"sizee": 3})
+    with pytest.raises(ConfigError, match="multiple of"):
+        tiny_config(size=70)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config("no-such-config")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("size = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+    for name in ("cpu", "gpu", "ddp"):
+        assert load_config(name).net().variant == "dm"

@@ -1,0 +1,135 @@
+"""Vertices (Eq. 3.4), the rectangle response (Eq. 3.5) and the feedback loop (Eqs 3.8-3.9)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from vector_helpers import draw
+
+from daemon.plot.strokes import graph_to_strokes
+from daemon.vector.edges import EdgeParams, all_pairs, edge_response, infer_edges
+from daemon.vector.graph import VectorParams, binarise, estimate_pen_width, masks_from_labels
+from daemon.vector.graph import vectorise_masks
+from daemon.vector.vertices import find_vertices, island_radii
+
+
+def disc(shape, cx, cy, r, value=1.0):
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    return np.where((xx - cx) ** 2 + (yy - cy) ** 2 <= r * r, value, 0.0).astype(np.float32)
+
+
+def test_vector_centroids_of_blobs_are_subpixel():
+    p = disc((64, 64), 20.0, 30.0, 4) + disc((64, 64), 45.5, 12.5, 3)
+    v = find_vertices(p)
+    got = sorted(map(tuple, np.round(v.points, 3)))
+    assert got == [(20.0, 30.0), (45.5, 12.5)]
+
+
+def test_vector_centroid_is_probability_weighted():
+    p = np.zeros((32, 32), np.float32)
+    p[10, 10] = 1.0
+    p[10, 11] = 0.6  # above threshold, but weighs less
+    p[10, 12] = 0.6
+    v = find_vertices(p)
+    assert len(v) == 1
+    assert v.points[0, 0] == pytest.approx((10 + 0.6 * 11 + 0.6 * 12) / 2.2, abs=1e-5)
+    assert v.points[0, 1] == pytest.approx(10.0)
+
+
+def test_vector_close_vertices_are_split_not_merged():
+    # Two discs of radius 5 whose centres are 8 px apart: one peanut-shaped island.
+    p = np.maximum(disc((64, 64), 24, 32, 5), disc((64, 64), 32, 32, 5))
+    v = find_vertices(p, expected_radius=5)
+    assert len(v) == 2
+    xs = sorted(v.points[:, 0])
+    assert xs[0] == pytest.approx(24, abs=1.0) and xs[1] == pytest.approx(32, abs=1.0)
+    assert np.allclose(v.points[:, 1], 32, atol=0.5)
+
+
+def test_vector_eta_on_a_known_rectangle():
+    edge = np.zeros((64, 64), np.float32)
+    edge[30:35, 10:50] = 1.0  # a 5 px high bar along y = 32, x in [10, 50)
+    none = np.zeros_like(edge)
+    pts = np.array([[12.0, 32.0], [47.0, 32.0], [12.0, 10.0], [47.0, 10.0], [30.0, 32.0]])
+    radii = np.zeros(len(pts))
+    pairs = np.array([[0, 1], [2, 3], [0, 4]])
+    eta, gap = edge_response(edge, none, pts, radii, pairs, beta=1.8)
+    assert eta[0] == pytest.approx(1.0)
+    assert eta[1] == pytest.approx(0.0)
+    assert eta[2] == pytest.approx(1.0)
+    # Half of the segment 2 -> 1 lies on paper: η is the covered share of its rectangle.
+    e, g = edge_response(edge, none, np.array([[30.0, 32.0], [70.0, 32.0]]), np.zeros(2),
+                         np.array([[0, 1]]), beta=1.8)
+    assert e[0] == pytest.approx(0.5, abs=0.03)
+    assert gap[0] == 0.0 and gap[1] > 30
+
+
+def test_vector_eta_counts_vertex_pixels_near_the_ends():
+    edge = np.zeros((64, 64), np.float32)
+    edge[31:34, 16:44] = 1.0
+    vertex = disc((64, 64), 12, 32, 4) + disc((64, 64), 48, 32, 4)
+    pts = np.array([[12.0, 32.0], [48.0, 32.0]])
+    eta_without, _ = edge_response(edge, vertex, pts, np.zeros(2), np.array([[0, 1]]))
+    eta_with, _ = edge_response(edge, vertex, pts, np.full(2, 4.0), np.array([[0, 1]]))
+    assert eta_without[0] < 0.8 < eta_with[0]
+
+
+def _weak_edge_drawing():
+    """A triangle whose third side the edge mask barely sees, though the ink is there."""
+    corners = [(20.0, 20.0), (100.0, 20.0), (60.0, 90.0)]
+    img, labels = draw([[corners[0], corners[1], corners[2], corners[0]]], corners, pen=3)
+    probs = masks_from_labels(labels)
+    # Weaken the edge response along side 2-0 (x < 60, below the top side).
+    yy, xx = np.mgrid[: img.shape[0], : img.shape[1]]
+    weak = (labels == 1) & (xx < 55) & (yy > 28)
+    probs[1][weak] = 0.2
+    probs[0][weak] = 0.8
+    return img, probs
+
+
+def test_vector_feedback_recovers_an_edge_that_naive_inference_misses():
+    img, probs = _weak_edge_drawing()
+    naive = vectorise_masks(img, probs, VectorParams(i_max=0))
+    fed = vectorise_masks(img, probs, VectorParams(i_max=10))
+    deg_naive = np.bincount(np.ravel(naive.edges), minlength=len(naive.vertices))
+    deg_fed = np.bincount(np.ravel(fed.edges), minlength=len(fed.vertices))
+    assert sorted(deg_naive.tolist()).count(1) == 2  # the weak side is missing: an open path
+    assert set(deg_fed.tolist()) == {2}  # recovered: a closed triangle
+    assert len(fed.strokes) == 1 and np.allclose(fed.strokes[0][0], fed.strokes[0][-1])
+    assert fed.iterations >= 1
+    assert fed.history[0] == naive.edges
+
+
+def test_vector_feedback_removes_an_edge_without_ink():
+    corners = [(20.0, 20.0), (100.0, 20.0), (60.0, 90.0)]
+    img, labels = draw([[corners[0], corners[1], corners[2]]], corners, pen=3)
+    probs = masks_from_labels(labels)
+    ink = binarise(img)
+    v = find_vertices(probs[2])
+    # The mask hallucinates the side 2-0 that was never drawn.
+    hallucinated = np.zeros_like(probs[1])
+    import cv2
+
+    cv2.line(hallucinated, (60, 90), (20, 20), 0.6, 3)
+    p_edge = np.maximum(probs[1], hallucinated * (probs[2] < 0.5))
+    pen = estimate_pen_width(ink)
+    pairs = {(int(a), int(b)) for a, b in all_pairs(len(v))}  # offer every pair
+    args = (p_edge, probs[2], v.points, island_radii(v), v.labels, ink, pen)
+    naive = infer_edges(*args, EdgeParams(i_max=0), chain_links=pairs)
+    fed = infer_edges(*args, EdgeParams(i_max=10), chain_links=pairs)
+    assert len(naive.edges) == 3
+    assert len(fed.edges) == 2
+
+
+@pytest.mark.parametrize(
+    ("edges", "strokes"),
+    [
+        ([(0, 1), (1, 2), (2, 3), (3, 0)], 1),  # a closed square: one circuit
+        ([(0, 1), (1, 2), (1, 3)], 2),  # a T: three odd ends pair into two strokes (one spare)
+        ([(0, 1), (0, 2), (0, 3), (0, 4)], 2),  # an X: four ends
+        ([(0, 1), (2, 3)], 2),  # two components
+    ],
+)
+def test_vector_euler_stroke_counts(edges, strokes):
+    verts = np.random.default_rng(0).uniform(0, 100, (5, 2))
+    assert len(graph_to_strokes(verts, edges)) == strokes
