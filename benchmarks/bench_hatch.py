@@ -79,13 +79,15 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(
         (f"pix2pix unet_256 ngf64 ({count_parameters(p2p.gen) / 1e6:.1f}M), eager", "256²", p2p_ms)
     )
-    rows.append((f"DM ngf{dm.cfg.ngf} ({count_parameters(dm.gen) / 1e6:.1f}M), eager", "256²", dm_ms))
+    rows.append(
+        (f"DM ngf{dm.cfg.ngf} ({count_parameters(dm.gen) / 1e6:.1f}M), eager", "256²", dm_ms)
+    )
 
     ort_ms = None
     try:
         import onnxruntime  # noqa: F401
 
-        from training.hatch.export import export_onnx
+        from daemon.hatch.infer import export_onnx
 
         with tempfile.TemporaryDirectory() as tmp:
             path = export_onnx(dm.gen, Path(tmp) / "dm.onnx")

@@ -18,6 +18,7 @@ STEPS: list[str] = [
     "daemon.demo_daemon",
     "daemon.plot.demo",
     "daemon.vector.demo",
+    "daemon.hatch.demo",
 ]
 
 

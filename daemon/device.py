@@ -64,6 +64,12 @@ def resolve(name: str) -> str:
     return name
 
 
+def cuda_count() -> int:
+    import torch
+
+    return torch.cuda.device_count() if torch.cuda.is_available() else 0
+
+
 def set_current(device: str) -> None:
     global _current
     _current = device

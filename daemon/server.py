@@ -116,6 +116,10 @@ class Server:
         isolated = any(o.isolate for o in self.operations.values())
         procs = self.options.procs
         self.procs = max(0, procs if procs is not None else (1 if isolated else 0))
+        # Workers start with the daemon when asked for or on a GPU (warm-up before the first
+        # artist); else with the first model job, so a laptop daemon that never runs one
+        # never pays for a worker process.
+        self._eager_workers = procs is not None or self.options.device != "cpu"
         self.scheduler = Scheduler(
             self.limits.max_jobs_per_client, self.limits.max_jobs_total, self.workers + self.procs
         )
@@ -205,11 +209,12 @@ class Server:
             self._lanes.append(t)
         if self.procs:
             self._worker_dir = Path(tempfile.mkdtemp(prefix="dhi-workers-"))
+        gpus = device.cuda_count() if device.current() == "cuda" else 0
         for i in range(self.procs):
             w = WorkerProcess(
                 i,
                 self.ctx,
-                device.current(),
+                f"cuda:{i % gpus}" if gpus > 1 else device.current(),  # spread over GPUs
                 self.options.worker_memory_mb,
                 self.options.log_level,
                 self._worker_dir,
@@ -460,11 +465,13 @@ class Server:
 
     def _proc_lane(self, worker: WorkerProcess) -> None:
         try:
-            self._ensure_worker(worker, first=True)
+            started = self._eager_workers and self._ensure_worker(worker, first=True)
             while not self._closing.is_set():
                 tasks = self._procq.take()
                 if not tasks:
                     continue
+                if not started:
+                    started = self._ensure_worker(worker, first=True)
                 if not self._ensure_worker(worker):
                     for t in tasks:
                         self._finish(

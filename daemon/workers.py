@@ -222,6 +222,8 @@ class WorkerProcess:
                     f"{describe_exit(self.proc.returncode)} while starting; see the log above"
                 )
         self.kill()
+        if stop():
+            raise WorkerFailed(f"worker {self.index}: the daemon is shutting down")
         raise WorkerFailed(f"worker {self.index} did not start within {START_TIMEOUT:g} s")
 
     def kill(self) -> None:
@@ -420,6 +422,11 @@ def worker_main(endpoint: str, log_level: str = "info") -> int:
             n = len(h.get("buffers", []))
             req = parse_request([dumps(h), *(f.buffer for f in frames[pos : pos + n])], limits)
             pos += n
+            if req.op not in registry:  # its module failed to import here: see the log
+                sock.send_multipart(
+                    build_error(req.id, "internal", f"{req.op} is not loaded in the worker")
+                )
+                continue
             operation = registry[req.op]
             job = ops.Job(req.id, req.op, req.args, req.buffers, b"", None, context)
 
@@ -440,7 +447,8 @@ def worker_main(endpoint: str, log_level: str = "info") -> int:
             job._emit = emit
             running[req.id] = job
             jobs.append(job)
-        assert operation is not None
+        if operation is None:
+            continue
         for reply in execute(operation, jobs):
             sock.send_multipart(reply, copy=False)
         running.clear()

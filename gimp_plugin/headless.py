@@ -109,9 +109,8 @@ class GimpSession:
     def host(self, inner_name: str) -> Path:
         return self.workdir / inner_name
 
-    def run(
-        self, script: str, timeout: float = 240.0, env: dict[str, str] | None = None
-    ) -> BatchRun:
+    def command(self, env: dict[str, str] | None = None, display: str = "") -> list[str]:
+        """The command line: gimp-console (headless), or the GUI on X `display` (":99")."""
         inner_env = {
             "HOME": self.inner,
             "GIMP3_DIRECTORY": f"{self.inner}/profile",
@@ -124,22 +123,38 @@ class GimpSession:
             "DHI_WORK": self.inner,
             "PYTHONUNBUFFERED": "1",
             "NO_AT_BRIDGE": "1",
+            **({"DISPLAY": display} if display else {}),
             **(env or {}),
         }
         env_args = [f"{k}={v}" for k, v in inner_env.items()]
+        exe, args = "gimp-console-3.0", GIMP_ARGS
+        if display:  # the GUI, for dialog screenshots; the script keeps it open
+            exe, args = (
+                "gimp-3.0",
+                ["-n", "-f", "-s", "--batch-interpreter=python-fu-eval", "-b", "-"],
+            )
         gimp = self.gimp
         if gimp.root is None:
-            cmd = ["env", "-i", *env_args, gimp.exe, *GIMP_ARGS]
-        else:
-            inner = " ".join(["exec chroot", '"$0"', "/usr/bin/env -i", '"$@"'])
-            cmd = [
-                "unshare", "--mount", "--propagation", "private", "/bin/sh", "-ec",
-                'mount -t proc proc "$0/proc"; mount --rbind /dev "$0/dev"; ' + inner,
-                str(gimp.root), *env_args, "/usr/bin/gimp-console-3.0", *GIMP_ARGS,
-            ]  # fmt: skip
+            return ["env", "-i", *env_args, shutil.which(exe) or exe, *args]
+        x11 = (
+            'mkdir -p "$0/tmp/.X11-unix"; mount --bind /tmp/.X11-unix "$0/tmp/.X11-unix"; '
+            if display
+            else ""
+        )
+        return [
+            "unshare", "--mount", "--propagation", "private", "/bin/sh", "-ec",
+            'mount -t proc proc "$0/proc"; mount --rbind /dev "$0/dev"; ' + x11
+            + 'exec chroot "$0" /usr/bin/env -i "$@"',
+            str(gimp.root), *env_args, f"/usr/bin/{exe}", *args,
+        ]  # fmt: skip
+
+    def run(
+        self, script: str, timeout: float = 240.0, env: dict[str, str] | None = None
+    ) -> BatchRun:
+        """Run a batch script headless and wait (bounded) for GIMP to quit."""
         try:
             proc = subprocess.run(
-                cmd,
+                self.command(env),
                 input=script,
                 capture_output=True,
                 text=True,
@@ -157,6 +172,21 @@ class GimpSession:
             run.passed, run.failed = int(found[-1][0]), int(found[-1][1])
         return run
 
+    def spawn(self, script: str, display: str, env: dict[str, str] | None = None, log=None):
+        """Start the GUI with a batch script and return at once (its own process group)."""
+        proc = subprocess.Popen(
+            self.command(env, display),
+            stdin=subprocess.PIPE,
+            stdout=log or subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        assert proc.stdin is not None
+        proc.stdin.write(script)
+        proc.stdin.close()
+        return proc
+
     def close(self) -> None:
         shutil.rmtree(self.workdir, ignore_errors=True)
 
@@ -165,3 +195,40 @@ class GimpSession:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def sample_drawing(size: int = 320) -> bytes:
+    """A PNG contour drawing (a box and a cylinder) for smoke runs, `size` pixels wide.
+
+    A bundled sample (samples/*.png) is preferred where one exists; this one needs
+    nothing but Pillow, so the GIMP test and the benchmark always have a drawing.
+    """
+    import io
+
+    from PIL import Image, ImageDraw
+
+    s = size / 320
+    im = Image.new("L", (size, round(240 * s)), 255)
+    d = ImageDraw.Draw(im)
+    width = max(2, round(3 * s))
+
+    def pts(*xy: tuple[float, float]) -> list[tuple[float, float]]:
+        return [(x * s, y * s) for x, y in xy]
+
+    d.polygon(pts((60, 90), (150, 60), (230, 90), (140, 125)), outline=0, width=width)
+    d.line(pts((60, 90), (60, 190), (140, 220), (230, 190), (230, 90)), fill=0, width=width)
+    d.line(pts((140, 125), (140, 220)), fill=0, width=width)
+    d.ellipse(pts((245, 40), (300, 70)), outline=0, width=width)
+    d.line(pts((245, 55), (245, 150)), fill=0, width=width)
+    d.line(pts((300, 55), (300, 150)), fill=0, width=width)
+    d.arc(pts((245, 135), (300, 165)), 0, 180, fill=0, width=width)
+    buf = io.BytesIO()
+    im.save(buf, "PNG")
+    return buf.getvalue()
+
+
+def bundled_or_sample_drawing() -> bytes:
+    root = Path(__file__).resolve().parent.parent
+    for p in sorted((root / "samples").glob("*.png")):
+        return p.read_bytes()
+    return sample_drawing()

@@ -10,7 +10,8 @@
 # Set DHI_SKIP_GIMP=1 to skip (the slow GIMP test then skips with a message saying why).
 set -euo pipefail
 
-PKGS=(gimp python3-gi gir1.2-gimp-3.0)
+# python3-zmq lets the benchmark compare the plug-in's pyzmq and pure-ZMTP transports in GIMP.
+PKGS=(gimp python3-gi gir1.2-gimp-3.0 python3-zmq)
 CHROOT="${DHI_GIMP_CHROOT:-/var/cache/dhi/trixie-gimp}"
 MIRROR="${DHI_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 STAMP="$CHROOT/.dhi-gimp-ready"
@@ -55,7 +56,29 @@ if [ "$major" -ge 13 ] || { [ "$major" -eq 0 ] && grep -qs 'trixie\|forky\|sid' 
   exit 0
 fi
 
+# Run a shell command inside a chroot with /proc and /dev, in a private mount namespace
+# (the mounts vanish with it, so nothing is left mounted whatever happens).
+in_chroot() {
+  local root="$1"; shift
+  $SUDO unshare --mount --propagation private /bin/sh -ec '
+    mount -t proc proc "$0/proc"
+    mount --rbind /dev "$0/dev"
+    exec chroot "$0" /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin \
+      DEBIAN_FRONTEND=noninteractive /bin/sh -ec "$1"
+  ' "$root" "$*"
+}
+
 if [ -e "$STAMP" ] && [ -x "$CHROOT/usr/bin/gimp-console-3.0" ]; then
+  missing=()
+  for p in "${PKGS[@]}"; do
+    $SUDO chroot "$CHROOT" dpkg-query -W -f='${Status}' "$p" 2>/dev/null |
+      grep -q "install ok installed" || missing+=("$p")
+  done
+  if [ ${#missing[@]} -gt 0 ]; then
+    echo "setup-gimp: adding ${missing[*]} to the cached chroot"
+    in_chroot "$CHROOT" "apt-get update -qq && apt-get install -y -qq --no-install-recommends ${missing[*]} && apt-get clean" \
+      >>"$CHROOT.log" 2>&1 || { tail -n 20 "$CHROOT.log" >&2; exit 1; }
+  fi
   echo "setup-gimp: cached chroot $CHROOT ($(cat "$STAMP"))"
   exit 0
 fi
@@ -84,13 +107,8 @@ echo "setup-gimp: installing ${PKGS[*]} in the chroot"
 # policy-rc.d stops package scripts from starting services inside the chroot.
 printf '#!/bin/sh\nexit 101\n' | $SUDO tee "$WORK/usr/sbin/policy-rc.d" >/dev/null
 $SUDO chmod +x "$WORK/usr/sbin/policy-rc.d"
-if ! $SUDO unshare --mount --propagation private /bin/sh -ec '
-  mount -t proc proc "$1/proc"
-  mount --rbind /dev "$1/dev"
-  shift
-  chroot "$0" /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin DEBIAN_FRONTEND=noninteractive \
-    /bin/sh -ec "apt-get update -qq && apt-get install -y -qq --no-install-recommends $* && apt-get clean"
-' "$WORK" "$WORK" "${PKGS[@]}" >>"$WORK.log" 2>&1; then
+if ! in_chroot "$WORK" "apt-get update -qq && apt-get install -y -qq --no-install-recommends ${PKGS[*]} && apt-get clean" \
+  >>"$WORK.log" 2>&1; then
   tail -n 30 "$WORK.log" >&2
   echo "setup-gimp: installing GIMP in the chroot failed; the log is $WORK.log" >&2
   exit 1

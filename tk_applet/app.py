@@ -511,7 +511,9 @@ class AppletApp:
         for key, tile in self.textures.items():
             on = key == shown
             tile.configure(
-                relief="solid" if on else "flat", background="#3d6fb6" if on else "#d9d9d9"
+                relief="solid" if on else "flat",
+                background="#3d6fb6" if on else "#d9d9d9",
+                foreground="white" if on else "black",
             )
 
     # ---- contour sources ----------------------------------------------------------------

@@ -16,10 +16,13 @@ frame, with room around it for the cast shadow. A canvas is brought into that fr
 
 from __future__ import annotations
 
+import copy
 import math
 import threading
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -78,6 +81,47 @@ def pad_unit(x: np.ndarray, multiple: int) -> tuple[np.ndarray, tuple[int, int, 
     if ph or pw:
         x = np.pad(x, ((0, 0), (0, 0), (top, ph - top), (left, pw - left)), constant_values=1.0)
     return np.ascontiguousarray(x, np.float32), (top, top + h, left, left + w)
+
+
+ONNX_OPSET = 17
+
+
+class OnnxGraph(torch.nn.Module):
+    """The generator with its dropout keep-masks as explicit inputs (ones = no noise)."""
+
+    def __init__(self, gen: torch.nn.Module) -> None:
+        super().__init__()
+        self.gen = gen.eval()
+
+    def forward(self, cnt, ill, tex, *noise):  # noqa: ANN001, ANN201 - traced
+        with noise_masks(self.gen, list(noise)):
+            out = self.gen(cnt, ill, tex)
+        return tuple(out[k] for k in sorted(out))
+
+
+def export_onnx(gen: torch.nn.Module, path: Path, size: int = 128) -> Path:
+    """Trace a copy of `gen` to ONNX, dynamic batch and size (needs the `onnx` package)."""
+    gen = copy.deepcopy(gen).eval()  # tracing sets noise masks: never on the live model
+    layers = noise_layers(gen)
+    x = tuple(torch.ones(1, c, size, size) for c in (1, 1, 4))
+    noise = [torch.ones(1, c, size // f, size // f) for _, c, f in layers]
+    with torch.no_grad():
+        outputs = sorted(gen(*x))
+    names = ["cnt", "ill", "tex"] + [f"noise{i}" for i in range(len(noise))]
+    axes = {n: {0: "batch", 2: "height", 3: "width"} for n in names + outputs}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notices
+        torch.onnx.export(
+            OnnxGraph(gen),
+            (*x, *noise),
+            str(path),
+            input_names=names,
+            output_names=outputs,
+            dynamic_axes=axes,
+            opset_version=ONNX_OPSET,
+            dynamo=False,
+        )
+    return path
 
 
 class OnnxRunner:
@@ -404,6 +448,15 @@ def hatch_canvas(
 
     sketch = back(out["sketch"][0])
     alpha = ink_of(sketch)
+    # Fade the ink out towards the frame's edge, where the network sees no context, so the
+    # frame never shows as a faint rectangle on a larger canvas.
+    edge = max(2, frame.side // 25)
+    ramp = np.clip(
+        (np.minimum(np.arange(frame.side), np.arange(frame.side)[::-1]) + 0.5) / edge, 0, 1
+    )
+    fade = np.zeros((h, w), np.float32)
+    frame.paste(fade, np.outer(ramp, ramp).astype(np.float32))
+    alpha = alpha * fade
     if not keep_lines:
         # The model redraws the contour (slightly moved by resampling): remove it, with a
         # margin of one working pixel, so the layer holds hatching and shadow only.

@@ -16,16 +16,19 @@ reason, `info` lists it so, and `hatch` answers with that reason.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
+import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from daemon import weights
-from daemon.hatch.infer import HatchInputError, HatchModel, hatch_canvas
+from daemon.hatch.infer import ONNX_OPSET, HatchInputError, HatchModel, export_onnx, hatch_canvas
 from daemon.imageio import to_gray_on_white
 from daemon.models.hatch_nets import MASKS, TONES, VARIANTS
 from daemon.ops import Job, Result, arg_bool, arg_int, arg_str, image_buffer, register
@@ -40,6 +43,16 @@ THREADS = max(1, int(os.environ.get("DHI_HATCH_THREADS", "2")))  # the target la
 
 # variant -> loaded model, or the reason it is unavailable
 MODELS: dict[str, HatchModel | str] = {}
+
+
+@functools.lru_cache(maxsize=64)
+def gnomon_hint(azimuth: float, elevation: float, size: int) -> np.ndarray:
+    """The illumination hint, cached: an artist tries a few lights over and over."""
+    from daemon.hatch.gnomon import render_gnomon
+
+    hint = render_gnomon(azimuth, elevation, size=size)
+    hint.setflags(write=False)
+    return hint
 
 
 def weights_name(variant: str) -> str:
@@ -68,30 +81,62 @@ def load_models() -> dict[str, HatchModel | str]:
             weights.record(weights.ModelStatus(name, variant, None, False, reason))
             log.warning("hatching model %s unavailable: %s", name, reason)
             continue
-        note = attach_onnx(model, card)
         MODELS[variant] = model
-        log.info("hatching model %s loaded (%s%s)", name, model.backend, note)
+        log.info("hatching model %s loaded", name)
         weights.record(weights.ModelStatus(name, variant, card.get("sha256"), True, "", card=card))
     return MODELS
 
 
-def attach_onnx(model: HatchModel, card: dict[str, Any]) -> str:
-    """Use the card's ONNX copy on ONNX Runtime when it is present and intact, else torch."""
-    spec = card.get("onnx") or {}
-    if os.environ.get("DHI_HATCH_BACKEND", "auto") == "torch" or not spec.get("file"):
-        return ""
-    path = weights.WEIGHTS_DIR / spec["file"]
+def onnx_cache_dir() -> Path:
+    return Path(os.environ.get("DHI_CACHE_DIR") or Path.home() / ".cache" / "dhi")
+
+
+_ONNX_STARTED: set[str] = set()
+_ONNX_LOCK = threading.Lock()
+
+
+def onnx_path(name: str, card: dict[str, Any]) -> Path:
+    digest = str(card.get("sha256") or "unhashed")[:16]
+    return onnx_cache_dir() / f"{name}-{digest}-opset{ONNX_OPSET}.onnx"
+
+
+def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
+    """Move `model` to ONNX Runtime (about 2x faster than eager torch here, see
+    benchmarks/bench_hatch.py). The ONNX copy is traced from the loaded fp16 weights once and
+    cached by their sha256. In the daemon the first request starts the export in the
+    background while torch serves; in-process callers (`dhi hatch`) wait for it once."""
+    with _ONNX_LOCK:
+        if name in _ONNX_STARTED:
+            return
+        _ONNX_STARTED.add(name)
+    if os.environ.get("DHI_HATCH_BACKEND", "auto") == "torch":
+        model.backend_note = "DHI_HATCH_BACKEND=torch"
+        return
     try:
+        import onnx  # noqa: F401
         import onnxruntime  # noqa: F401
     except ImportError:
-        return "; onnxruntime is not installed, using torch"
-    if not path.exists() or weights.sha256_file(path) != spec.get("sha256"):
-        return f"; {path.name} is missing or does not match its model card, using torch"
-    try:
-        model.use_onnx(str(path), threads=THREADS)
-    except Exception as exc:  # noqa: BLE001 - fall back to torch rather than fail
-        return f"; ONNX Runtime could not load {path.name} ({exc}), using torch"
-    return ""
+        model.backend_note = "onnx/onnxruntime not installed, using torch"
+        return
+    path = onnx_path(name, model.card)
+
+    def build() -> None:
+        try:
+            if not path.exists():
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp")
+                export_onnx(model.gen, tmp, model.size)
+                os.replace(tmp, path)  # atomic: a half-written copy is never used
+            model.use_onnx(str(path), threads=THREADS)
+            log.info("hatching model %s runs on ONNX Runtime (%s)", name, path)
+        except Exception as exc:  # noqa: BLE001 - torch keeps serving
+            model.backend_note = f"ONNX Runtime unavailable ({exc}); using torch"
+            log.warning("hatching model %s: %s", name, model.backend_note)
+
+    if wait or path.exists():
+        build()
+    else:
+        threading.Thread(target=build, name=f"{name}-onnx", daemon=True).start()
 
 
 def get_model(variant: str) -> HatchModel:
@@ -190,16 +235,15 @@ def hatch(job: Job) -> Result:
     keep_lines = arg_bool(job.args, "keep_lines", False)
     want_masks = arg_bool(job.args, "masks", False)
     model = get_model(variant)
+    attach_onnx(model, weights_name(variant), wait=job.context is None)
     texture, tex_name = resolve_texture(job)
     job.progress(0.05, "preparing the canvas")
-    from daemon.hatch.gnomon import render_gnomon
-
     grey = to_gray_on_white(np.asarray(image))
     try:
         res = hatch_canvas(
             model,
             grey,
-            lambda size: render_gnomon(az, el, size=size),
+            lambda size: gnomon_hint(round(az, 3), round(el, 3), size),
             texture,
             seed=seed,
             resolution=resolution,

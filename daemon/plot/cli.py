@@ -159,11 +159,23 @@ def cmd_plot(args: argparse.Namespace) -> int:
         (control.pause if paused[0] else control.resume)()
         print(f"\n{'paused (Ctrl-Z resumes)' if paused[0] else 'resumed'}", file=sys.stderr)
 
-    bar = tqdm(
-        total=len(program.lines), unit="line", desc="plot", dynamic_ncols=True, disable=args.quiet
-    )
+    bars: list[Any] = []  # the bar appears once the machine has answered
+
+    def on_connected(_streamer: Any) -> None:
+        bars.append(
+            tqdm(
+                total=len(program.lines),
+                unit="line",
+                desc="plot",
+                dynamic_ncols=True,
+                disable=args.quiet,
+            )
+        )
 
     def on_progress(p: Progress) -> None:
+        if not bars:
+            return
+        bar = bars[0]
         bar.n = p.acked
         eta = "?" if p.eta is None else f"{int(p.eta // 60)}:{int(p.eta % 60):02d}"
         bar.set_postfix_str(f"{p.state} eta {eta}", refresh=False)
@@ -183,19 +195,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
             banner_timeout=args.banner_timeout,
         )
         result = plot_program(
-            program, opts, control, on_progress, str(args.input), input_key=prepared.input_key
+            program, opts, control, on_progress, str(args.input), on_connected, prepared.input_key
         )
     except GrblError as exc:
-        bar.close()
+        for bar in bars:
+            bar.close()
         print(f"dhi plot: {exc}", file=sys.stderr)
-        print("  the pen was lifted; continue later with --resume", file=sys.stderr)
+        if bars:  # it had started: the stream ended with a safe stop
+            print("  the pen was lifted; continue later with --resume", file=sys.stderr)
         return 1
     finally:
         signal.signal(signal.SIGINT, old_int)
         if old_tstp is not None:
             signal.signal(signal.SIGTSTP, old_tstp)
-    bar.n = result.acked
-    bar.close()
+    for bar in bars:
+        bar.n = result.acked
+        bar.close()
     print(f"plotted {result.acked}/{result.total} lines in {result.elapsed:.1f} s on {args.port}")
     return 0
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +26,11 @@ def state_dir() -> Path:
 
 def journal_path(port: str) -> Path:
     key = re.sub(r"[^A-Za-z0-9_.-]+", "_", port).strip("_") or "port"
-    return state_dir() / f"{key[:100]}.journal"
+    base = state_dir()
+    if port.startswith("fakegrbl:") and "DHI_STATE_DIR" not in os.environ:
+        # An emulator's plots cannot be resumed on real paper: keep them out of ~/.local.
+        base = Path(tempfile.gettempdir()) / "dhi-fakegrbl" / "plot"
+    return base / f"{key[:100]}.journal"
 
 
 @dataclass

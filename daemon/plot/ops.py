@@ -143,9 +143,7 @@ def _prepare(job: Job, default_profile: str):
         prepared = prepare(doc, profile, how, opts)
     except (DocumentError, ProfileError, OptimiseError) as exc:
         raise BadInput(str(exc)) from None
-    prepared.input_key = input_key(
-        json.dumps(drawing, sort_keys=True).encode(), profile, how, opts
-    )
+    prepared.input_key = input_key(json.dumps(drawing, sort_keys=True).encode(), profile, how, opts)
     return prepared
 
 

@@ -39,7 +39,7 @@ class OptimiseOptions:
     order: str = "2opt"
     reverse: bool = True  # strokes may be drawn backwards
     min_gap: float = 0.2  # mm; 0 disables
-    time_limit: float = 0.6  # seconds of local search per layer (caps huge inputs)
+    time_limit: float = 0.5  # seconds of local search per layer (caps huge inputs)
     lkh_runs: int = 1
 
 

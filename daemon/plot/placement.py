@@ -73,7 +73,7 @@ def check_in_box(placed: Document, profile: Profile) -> None:
             or s[:, 0].max() > w + EPS or s[:, 1].max() > h + EPS
         )  # fmt: skip
         raise DocumentError(
-            f"{outside} stroke(s) reach outside profile {profile.name!r}'s {w:g}x{h:g} mm box "
+            f"{outside} stroke(s) reach outside the {w:g}x{h:g} mm box of profile {profile.name} "
             f"(the drawing spans x {x0:.1f}..{x1:.1f}, y {y0:.1f}..{y1:.1f} mm from the box's "
             "top-left corner); pass --fit to scale it into the box, or use --scale or a "
             "profile with a bigger box"

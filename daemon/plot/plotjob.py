@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-
 import json
 import os
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from daemon.plot.gcode import LineState, Program
 from daemon.plot.grbl import (

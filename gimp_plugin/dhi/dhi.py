@@ -117,6 +117,35 @@ class GimpProgress:
         Gimp.progress_end()
 
 
+class Timings:
+    """Where a run's time goes; appended as one JSON line to $DHI_TIMINGS when it is set.
+
+    The benchmark (benchmarks/bench_gimp_roundtrip.py) reads these lines; "inference"
+    is the daemon's own time for the op, so transport = the call's wall time minus it.
+    """
+
+    def __init__(self, action: str) -> None:
+        self.action = action
+        self.t0 = time.perf_counter()
+        self.parts: dict[str, float] = {}
+        self._mark = self.t0
+
+    def lap(self, key: str) -> None:
+        now = time.perf_counter()
+        self.parts[key] = self.parts.get(key, 0.0) + now - self._mark
+        self._mark = now
+
+    def write(self, **extra: Any) -> None:
+        path = os.environ.get("DHI_TIMINGS")
+        if not path:
+            return
+        import json
+
+        row = {"action": self.action, "total": time.perf_counter() - self.t0, **self.parts, **extra}
+        with contextlib.suppress(OSError), open(path, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps(row) + "\n")
+
+
 # ---- the daemon connection ---------------------------------------------------------------
 
 
@@ -268,24 +297,32 @@ def selection_mask(image: Gimp.Image, region: pixels.Region) -> bytes | None:
 
 def read_drawing(
     image: Gimp.Image, layer: Gimp.Layer, client: dhi_client.Client
-) -> tuple[pixels.Region, bytes, bytes | None, dict[str, float]]:
-    """Region, grey-on-white bytes (H×W), selection mask, timings (s) of the GEGL read."""
+) -> tuple[pixels.Region, Buffer, bytes | None, dict[str, float]]:
+    """Region, the "image" buffer on white (grey or RGB), selection mask, timings (s).
+
+    Pixels are read in the layer's own colour family (babl's u8 fast paths: about 11 ms
+    for 1024² RGBA, where RGB -> Y'A u8 takes 170 ms); an RGB drawing goes to the daemon
+    as RGB, which turns it grey itself. Alpha, and the selection's coverage, are
+    composited on white: transparent or unselected pixels are paper.
+    """
     region = region_of(image, layer)
     limit = min(PLUGIN_MAX_PIXELS, client.max_pixels())
     try:
         pixels.check_size(region.width, region.height, limit)
     except pixels.SizeError as exc:
         raise UserError(str(exc), calling=True) from None
+    fmt, channels = (pixels.FORMAT_GRAY_ALPHA, 2) if layer.is_gray() else (pixels.FORMAT_RGBA, 4)
     t0 = time.perf_counter()
     rect = Gegl.Rectangle.new(region.x, region.y, region.width, region.height)
-    raw = bytes(layer.get_buffer().get(rect, 1.0, pixels.FORMAT_GRAY_ALPHA, Gegl.AbyssPolicy.NONE))
+    raw = bytes(layer.get_buffer().get(rect, 1.0, fmt, Gegl.AbyssPolicy.NONE))
     mask = selection_mask(image, region)
     t1 = time.perf_counter()
     if mask is not None:
-        raw = pixels.apply_mask(raw, 2, mask)
-    gray = pixels.composite_on_white(raw, 2)
+        raw = pixels.apply_mask(raw, channels, mask)
+    on_white = pixels.composite_on_white(raw, channels)
     t2 = time.perf_counter()
-    return region, gray, mask, {"gegl_read": t1 - t0, "convert_in": t2 - t1}
+    buf = Buffer("image", "uint8", (region.height, region.width, channels - 1), on_white)
+    return region, buf, mask, {"gegl_read": t1 - t0, "convert_in": t2 - t1}
 
 
 # ---- writing results ---------------------------------------------------------------------
@@ -395,6 +432,7 @@ def _hatch_dialog(procedure, config, note: str) -> bool:
 def run_hatch(procedure, run_mode, image, drawables, config, _data):
     client = None
     progress = None
+    tm = Timings(HATCH)
     try:
         layer = pick_layer(image, drawables)
         region_of(image, layer)  # fail on a bad selection before any dialog
@@ -427,8 +465,9 @@ def run_hatch(procedure, run_mode, image, drawables, config, _data):
 
         progress = GimpProgress("DHI Hatch")
         progress.span(0.0, 0.05, "reading the layer")
-        region, gray, mask, _t = read_drawing(image, layer, client)
-        image_buf = Buffer("image", "uint8", (region.height, region.width, 1), gray)
+        tm.lap("setup")
+        region, image_buf, mask, read_t = read_drawing(image, layer, client)
+        tm.lap("read")
         if client.has("contour_put"):
             with contextlib.suppress(DaemonError):  # the applet previews what GIMP sent
                 client.call(
@@ -437,6 +476,7 @@ def run_hatch(procedure, run_mode, image, drawables, config, _data):
                     [image_buf],
                     timeout=client.connect_timeout + 10,
                 )
+            tm.lap("contour_put")
         progress.span(0.05, 0.95, "hatching")
         args = {
             "azimuth": az,
@@ -448,16 +488,29 @@ def run_hatch(procedure, run_mode, image, drawables, config, _data):
         if texture:
             args["texture"] = texture
         reply = client.call("hatch", args, [image_buf], timeout=timeout, on_progress=progress)
+        tm.lap("daemon_call")
         progress.span(0.95, 1.0, "adding the layer")
         buf = result_buffer(reply, ("layer",), region)
         ink = as_rgba_ink(buf, mask)
+        tm.lap("convert_out")
         name = pixels.hatch_layer_name(az, el, texture, variant, seed)
         image.undo_group_start()
         try:
-            new = add_layer(image, layer, name, region, ink, pixels.FORMAT_RGBA)
+            data, fmt = ink, pixels.FORMAT_RGBA
+            if image.get_base_type() == Gimp.ImageBaseType.GRAY:
+                ya = pixels.neutral_rgba_to_gray_alpha(ink)
+                data, fmt = (ya, pixels.FORMAT_GRAY_ALPHA) if ya is not None else (data, fmt)
+            new = add_layer(image, layer, name, region, data, fmt)
             image.set_selected_layers([new])
         finally:
             image.undo_group_end()
+        tm.lap("write_back")
+        tm.write(
+            **read_t,
+            inference=float(reply.result.get("ms", 0.0)) / 1000,
+            transport_kind=client.transport,
+            pixels=region.pixels,
+        )
         Gimp.displays_flush()
         return _success(procedure, new)
     except UserError as exc:
@@ -566,6 +619,7 @@ def add_reconstruction_layer(image, above, region, paths, pen_width: float) -> G
 def run_vectorise(procedure, run_mode, image, drawables, config, _data):
     client = None
     progress = None
+    tm = Timings(VECTORISE)
     try:
         layer = pick_layer(image, drawables)
         region_of(image, layer)
@@ -583,7 +637,9 @@ def run_vectorise(procedure, run_mode, image, drawables, config, _data):
         want_masks = bool(config.get_property("masks"))
         progress = GimpProgress("DHI Vectorise")
         progress.span(0.0, 0.05, "reading the layer")
-        region, gray, _mask, _t = read_drawing(image, layer, client)
+        tm.lap("setup")
+        region, image_buf, _mask, read_t = read_drawing(image, layer, client)
+        tm.lap("read")
         args = {
             "beta": float(config.get_property("beta")),
             "tau": float(config.get_property("tau")),
@@ -596,10 +652,11 @@ def run_vectorise(procedure, run_mode, image, drawables, config, _data):
         reply = client.call(
             "vectorise",
             args,
-            [Buffer("image", "uint8", (region.height, region.width, 1), gray)],
+            [image_buf],
             timeout=float(config.get_property("timeout")),
             on_progress=progress,
         )
+        tm.lap("daemon_call")
         progress.span(0.95, 1.0, "adding paths")
         strokes = strokes_of(reply.result)
         info = reply.result.get("info") or {}
@@ -628,6 +685,15 @@ def run_vectorise(procedure, run_mode, image, drawables, config, _data):
                 top = add_reconstruction_layer(image, top, region, paths, pen)
         finally:
             image.undo_group_end()
+        tm.lap("write_back")
+        server_ms = (info.get("timings_ms") or {}).get("total", 0.0)
+        tm.write(
+            **read_t,
+            inference=float(server_ms) / 1000,
+            transport_kind=client.transport,
+            pixels=region.pixels,
+            strokes=len(strokes),
+        )
         Gimp.displays_flush()
         return _success(procedure, paths[0] if paths else None, len(strokes))
     except UserError as exc:
@@ -699,12 +765,12 @@ def document_for(
     layer = pick_layer(image, drawables)
     require_op(client, "vectorise", "plotting a layer")
     progress.span(0.0, 0.05, "reading the layer")
-    region, gray, _mask, _t = read_drawing(image, layer, client)
+    region, image_buf, _mask, _t = read_drawing(image, layer, client)
     progress.span(0.05, 0.9, "vectorising")
     reply = client.call(
         "vectorise",
         {},
-        [Buffer("image", "uint8", (region.height, region.width, 1), gray)],
+        [image_buf],
         timeout=timeout,
         on_progress=progress,
     )

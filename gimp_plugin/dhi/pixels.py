@@ -269,3 +269,14 @@ def reorder_channels(data: bytes, channels: int, order: list[int], itemsize: int
             raise ValueError(f"channel {src} does not exist in {channels}-channel pixels")
         out[i :: len(order)] = items[src::channels]
     return out.tobytes()
+
+
+def neutral_rgba_to_gray_alpha(rgba: bytes) -> bytes | None:
+    """RGBA whose R = G = B (black ink, grey art) -> packed Y'A; None if it has colour.
+
+    Writing Y'A straight into a grey layer skips babl's slow RGBA -> Y'A u8 conversion.
+    """
+    r, g, b, a = deinterleave(rgba, 4)
+    if r != g or g != b:
+        return None
+    return interleave([r, a])

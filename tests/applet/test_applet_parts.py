@@ -93,6 +93,7 @@ def _wait_for(events: queue.Queue, pred, timeout: float = 15.0):
     raise AssertionError(f"no matching event within {timeout} s; saw {seen[-5:]}")
 
 
+@pytest.mark.slow
 def test_applet_link_pushes_settings_and_tracks_restarts(tmp_path: Path) -> None:
     env = {"DHI_CONFIG_DIR": str(tmp_path / "cfg")}
     d = start_daemon(tmp_path, env=env)
@@ -130,23 +131,14 @@ def test_applet_link_pushes_settings_and_tracks_restarts(tmp_path: Path) -> None
         _wait_for(link.events, lambda e: isinstance(e, StateEvent) and e.pushed)
         with Client(endpoint, timeout=5) as c:
             assert c.call("settings_get").result["settings"]["azimuth"] == 99.0
-    finally:
-        link.stop()
-        stop_daemon(d)
 
-
-def test_applet_link_job_ends_cleanly_when_the_daemon_dies(tmp_path: Path) -> None:
-    d = start_daemon(tmp_path, env={"DHI_CONFIG_DIR": str(tmp_path / "cfg")})
-    link = DaemonLink(d.endpoint, timeout=60, beat=0.2)
-    link.start()
-    try:
-        _wait_for(link.events, lambda e: isinstance(e, StateEvent) and e.snapshot)
+        # A job running when the daemon dies ends with a message instead of waiting forever.
         link.submit("sleep", lambda ctx: ctx.call("sleep", {"seconds": 30}, report_progress=True))
         _wait_for(link.events, lambda e: getattr(e, "kind", "") == "sleep")  # a progress event
         stop_daemon(d)
         done = _wait_for(link.events, lambda e: isinstance(e, DoneEvent) and e.kind == "sleep")
-        assert done.error and done.code in ("aborted", "cancelled", "unavailable", "timeout")
-        # The job thread is free again: a call now fails fast with the start hint.
+        assert done.error and done.code in ("aborted", "unavailable", "timeout")
+        # The job thread is free again: a call now fails fast, naming the command to run.
         link.call("ping", "ping")
         ping = _wait_for(link.events, lambda e: isinstance(e, DoneEvent) and e.kind == "ping")
         assert ping.code == "unavailable" and "dhi serve --bind" in ping.error

@@ -80,7 +80,11 @@ def load_drawing():
     image = Gimp.file_load(
         Gimp.RunMode.NONINTERACTIVE, Gio.File.new_for_path(f"{WORK}/drawing.png")
     )
+    if image.get_base_type() != Gimp.ImageBaseType.RGB:
+        image.convert_rgb()  # the main run is RGBA; a 16-bit grey copy is checked later
     layer = image.get_layers()[0]
+    if not layer.has_alpha():
+        layer.add_alpha()
     w, h = layer.get_width(), layer.get_height()
     # A bigger canvas shifts the layer: the plug-in must honour layer offsets.
     image.resize(w + 2 * OFFSET[0], h + 2 * OFFSET[1], OFFSET[0], OFFSET[1])

@@ -139,3 +139,22 @@ def test_megapixel_conversion_is_exact():
     ya = rng.integers(0, 256, (1024 * 1024, 2), dtype=np.uint8)
     got = np.frombuffer(pixels.composite_on_white(ya.tobytes(), 2), np.uint8)
     assert np.array_equal(got, ref_on_white(ya[:, 0], ya[:, 1]))
+
+
+def test_neutral_rgba_to_gray_alpha():
+    assert pixels.neutral_rgba_to_gray_alpha(bytes([5, 5, 5, 9, 0, 0, 0, 255])) == bytes(
+        [5, 9, 0, 255]
+    )
+    assert pixels.neutral_rgba_to_gray_alpha(bytes([5, 6, 5, 9])) is None
+
+
+def test_reorder_float_channels_moves_whole_items():
+    import struct
+
+    data = struct.pack("<6f", 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    out = pixels.reorder_channels(data, 3, [2, 1, 0], itemsize=4)
+    assert struct.unpack("<6f", out) == struct.unpack(
+        "<6f", struct.pack("<6f", 0.3, 0.2, 0.1, 0.6, 0.5, 0.4)
+    )
+    with pytest.raises(ValueError, match="does not exist"):
+        pixels.reorder_channels(data, 3, [3], itemsize=4)

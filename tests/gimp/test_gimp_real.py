@@ -8,7 +8,6 @@ failed`, which this test reads.
 
 from __future__ import annotations
 
-import io
 import os
 import re
 import time
@@ -16,31 +15,12 @@ from pathlib import Path
 
 import pytest
 from daemon_harness import free_port
-from PIL import Image, ImageDraw
 
 from gimp_plugin.dhi.dhi_client import Client
-from gimp_plugin.headless import GimpSession, find_gimp
+from gimp_plugin.headless import GimpSession, bundled_or_sample_drawing, find_gimp
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
-
-
-def sample_drawing() -> bytes:
-    """A bundled sample if there is one, else a box-and-cylinder contour drawing."""
-    for p in sorted((ROOT / "samples").glob("*.png")):
-        return p.read_bytes()
-    im = Image.new("L", (320, 240), 255)
-    d = ImageDraw.Draw(im)
-    d.polygon([(60, 90), (150, 60), (230, 90), (140, 125)], outline=0, width=3)
-    d.line([(60, 90), (60, 190), (140, 220), (230, 190), (230, 90)], fill=0, width=3)
-    d.line([(140, 125), (140, 220)], fill=0, width=3)
-    d.ellipse([(245, 40), (300, 70)], outline=0, width=3)
-    d.line([(245, 55), (245, 150)], fill=0, width=3)
-    d.line([(300, 55), (300, 150)], fill=0, width=3)
-    d.arc([(245, 135), (300, 165)], 0, 180, fill=0, width=3)
-    buf = io.BytesIO()
-    im.save(buf, "PNG")
-    return buf.getvalue()
 
 
 def features(endpoint: str) -> tuple[list[str], list[str]]:
@@ -72,7 +52,7 @@ def test_plugin_in_real_gimp(daemon):
         pytest.skip(why)
     checks, skipped = features(daemon.endpoint)
     with GimpSession(gimp, daemon.endpoint, transport="zmtp") as session:
-        session.put("drawing.png", sample_drawing())
+        session.put("drawing.png", bundled_or_sample_drawing())
         t0 = time.monotonic()
         run = session.run(
             (HERE / "gimp_batch_checks.py").read_text(),

@@ -50,6 +50,7 @@ def test_hatchmodel_dataset_reads_the_format() -> None:
     assert len(held) > 0 and not {e.id for e in held.entries} & {e.id for e in data.entries}
 
 
+@pytest.mark.slow  # real training steps
 @pytest.mark.parametrize("variant", ["dm", "sp"])
 def test_hatchmodel_real_training_steps_lower_the_loss(tmp_path: Path, variant: str) -> None:
     torch.manual_seed(0)
@@ -74,6 +75,7 @@ def test_hatchmodel_curriculum_goes_from_one_to_six_solids(tmp_path: Path) -> No
     assert stages[0] == 1 and stages[-1] == 6 and stages == sorted(stages)
 
 
+@pytest.mark.slow  # trains, resumes, exports to fp16 and ONNX
 def test_hatchmodel_checkpoint_resumes_and_exports(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cfg = tiny_config(baseline=True, sample_every=2, ckpt_every=2)
@@ -104,7 +106,9 @@ def test_hatchmodel_checkpoint_resumes_and_exports(tmp_path: Path) -> None:
     x = np.ones((1, 1, 64, 64), np.float32)
     t = np.ones((1, 4, 64, 64), np.float32)
     torch_out = model.run(x, x, t, None)["sketch"]
-    model.use_onnx(str(wdir / card["onnx"]["file"]), threads=1)
+    from daemon.hatch.infer import export_onnx
+
+    model.use_onnx(str(export_onnx(model.gen, tmp_path / "g.onnx", 64)), threads=1)
     onnx_out = model.run(x, x, t, None)["sketch"]
     assert np.abs(torch_out - onnx_out).max() < 1e-3  # the ONNX copy is the same network
     noisy = model.run(x, x, t, 5)["sketch"]

@@ -4,24 +4,53 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from daemon_harness import DaemonProcess, start_daemon, stop_daemon
+from daemon_harness import DaemonProcess
 
 from daemon.client import Client, DHIError, Progress, Reply
+from daemon.ops import Job
+from daemon.plot import ops as plot_ops
+from daemon.protocol import BadInput, Cancelled
 
 SAMPLES = Path(__file__).resolve().parents[2] / "samples" / "plot"
 HOUSE = json.loads((SAMPLES / "house.graph.json").read_text())
 
 
-@pytest.fixture(scope="module")
-def plotd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
-    tmp = tmp_path_factory.mktemp("plotd")
-    d = start_daemon(tmp, "--workers", "3", env={"DHI_STATE_DIR": str(tmp / "state")})
-    yield d
-    stop_daemon(d)
+@pytest.fixture
+def plotd(daemon: DaemonProcess) -> DaemonProcess:
+    """The session's daemon (fakegrbl:// journals go to a temporary folder, see journal.py)."""
+    return daemon
+
+
+# ---- in-process: the handlers themselves, quick ----------------------------------------------
+
+
+def test_export_in_process() -> None:
+    out = plot_ops.export(Job("e1", "export", {"drawing": HOUSE, "profile": "grbl-z"}, {})).result
+    assert out["format"] == "gcode" and out["lines"] == len(out["text"].splitlines())
+    with pytest.raises(BadInput, match="NaN"):
+        bad = {"width": 9, "height": 9, "vertices": [[0, 0], [float("nan"), 1]], "edges": [[0, 1]]}
+        plot_ops.export(Job("e2", "export", {"drawing": bad}, {}))
+
+
+def test_plot_in_process_and_cancel(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import threading
+
+    monkeypatch.setenv("DHI_STATE_DIR", str(tmp_path))
+    args = {"drawing": HOUSE, "profile": "grbl-z", "port": "fakegrbl://?speed=0"}
+    done = plot_ops.plot(Job("p1", "plot", args, {})).result
+    assert done["status"] == "done" and done["acked"] == done["total"]
+    job = Job("p2", "plot", {**args, "port": "fakegrbl://?speed=2"}, {})
+    threading.Timer(1.5, job.cancel, args=("cancelled by request",)).start()
+    with pytest.raises(Cancelled, match="stopped safely"):
+        plot_ops.plot(job)
+    st = plot_ops.plot_status(Job("s", "plot_status", {"id": "p2"}, {})).result["plot"]
+    assert st["status"] == "stopped"
+
+
+# ---- through a real daemon -------------------------------------------------------------------
 
 
 def _status(client: Client, pid: str) -> dict:

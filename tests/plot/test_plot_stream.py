@@ -45,7 +45,7 @@ def test_every_line_arrives_in_order_without_overflow() -> None:
         assert result.acked == result.total == len(program.lines)
         assert emu.log.lines == [as_grbl_sees_it(ln) for ln in program.lines]
         assert emu.overflow_bytes == 0
-        assert 100 <= emu.max_rx_fill <= 128  # character counting really fills the buffer
+        assert emu.max_rx_fill <= 128
         assert "error" not in " ".join(emu.log.responses)
         assert pen_is_up(emu, "grbl-servo")
     state = Journal.load(journal_path(emu.path))
@@ -101,6 +101,8 @@ def test_feed_hold_pauses_and_resume_finishes() -> None:
         assert result.acked == len(program.lines)
         assert states and states[0].startswith("<Hold:0")
         assert acked_while_paused[0] == acked_while_paused[1]  # nothing ran while held
+        # While held GRBL parses nothing, so character counting filled the buffer to its budget.
+        assert 110 <= emu.max_rx_fill <= 125
         assert b"!" in emu.log.realtime and b"~" in emu.log.realtime
         assert emu.log.lines == [as_grbl_sees_it(ln) for ln in program.lines]
         assert emu.overflow_bytes == 0
@@ -249,3 +251,49 @@ def test_resume_after_the_sender_is_killed(tmp_path: Path, state_dir: Path) -> N
         assert pen_is_up(emu, "grbl-z")
     again = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True)
     assert again.returncode == 1 and "nothing to resume" in again.stderr
+
+
+def test_socket_url_streams_through_a_tcp_bridge() -> None:
+    """socket://HOST:PORT (an ESP32 or ser2net bridge) works like a serial device."""
+    import select as sel
+    import socket
+    import termios
+    import tty
+
+    program = program_for(10)
+    with FakeGrbl(speed=0, reset_on_open=False) as emu:
+        server = socket.socket()
+        server.bind(("127.0.0.1", 0))
+        server.listen(1)
+        stop = threading.Event()
+
+        def bridge() -> None:
+            conn, _ = server.accept()
+            fd = os.open(emu.path, os.O_RDWR | os.O_NOCTTY)
+            tty.setraw(fd, termios.TCSANOW)
+            try:
+                conn.sendall(b"\r\nGrbl 1.1h ['$' for help]\r\n")  # a bridge's own greeting
+                while not stop.is_set():
+                    r, _, _ = sel.select([conn, fd], [], [], 0.05)
+                    if conn in r:
+                        data = conn.recv(4096)
+                        if not data:
+                            break
+                        os.write(fd, data)
+                    if fd in r:
+                        conn.sendall(os.read(fd, 4096))
+            finally:
+                os.close(fd)
+                conn.close()
+
+        t = threading.Thread(target=bridge, daemon=True)
+        t.start()
+        try:
+            port = f"socket://127.0.0.1:{server.getsockname()[1]}"
+            result = plot_program(program, PlotOptions(port=port))
+            assert result.acked == len(program.lines)
+            assert emu.log.lines == [as_grbl_sees_it(ln) for ln in program.lines]
+        finally:
+            stop.set()
+            t.join(2)
+            server.close()

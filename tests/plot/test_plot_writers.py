@@ -31,8 +31,7 @@ def test_bundled_profiles_load() -> None:
 
 @pytest.mark.parametrize("profile", GCODE_PROFILES)
 def test_gcode_parses_fits_80_chars_and_sets_feed_before_g1(profile: str) -> None:
-    from gcodeparser import parse_gcode_lines
-
+    parse_gcode_lines = pytest.importorskip("gcodeparser").parse_gcode_lines
     program = _house(profile).program()
     text = program.text()
     assert max(len(ln) for ln in text.splitlines()) <= 80

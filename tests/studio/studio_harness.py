@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -46,16 +48,17 @@ def run_serve(
     return proc.returncode, proc.stdout + proc.stderr
 
 
-def run_dhi(*args: str, env: dict[str, str] | None = None, timeout: float = 90) -> tuple[int, str]:
-    proc = subprocess.run(
-        [sys.executable, "-m", "daemon.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-        env={**os.environ, **(env or {})},
-    )
-    return proc.returncode, proc.stdout + proc.stderr
+def run_dhi(*args: str) -> tuple[int, str]:
+    """`dhi ...` in this process (no interpreter start-up): (exit code, stdout + stderr)."""
+    from daemon.cli import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse errors
+            code = int(exc.code or 0)
+    return code, out.getvalue()
 
 
 def rss_mb(pid: int) -> float:

@@ -104,6 +104,11 @@ def test_unknown_key_is_rejected_and_logged(curve_daemon, tmp_path):
     z85 = security.load_public(stranger_pub).decode()
     lines = [ln for ln in curve_daemon.log().splitlines() if "rejected peer" in ln]
     assert any('"peer": "127.0.0.1"' in ln and z85 in ln for ln in lines), lines
+    k = curve_daemon.keys
+    with Client(
+        curve_daemon.endpoint, server_key=str(k.server_public), client_key=str(k.client_secret)
+    ) as c:
+        assert c.stats()["security"]["rejected_handshakes"] >= 1
 
 
 def test_authorising_takes_effect_without_restart(curve_daemon, tmp_path):

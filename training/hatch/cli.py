@@ -119,4 +119,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=2, help="CPU threads for the timings")
     p.add_argument("--no-light", action="store_true", help="skip the light-consistency probe")
     p.add_argument("--update-card", action="store_true", help="write metrics into the cards")
+    p.add_argument("--curves", help="a run's metrics.jsonl: also plot its training curves")
     p.set_defaults(func=cmd_eval)

@@ -134,7 +134,7 @@ def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, A
 
             import onnxruntime  # noqa: F401
 
-            from training.hatch.export import export_onnx
+            from daemon.hatch.infer import export_onnx
 
             tmp = tempfile.mkdtemp(prefix="dhi-eval-onnx-")
             fast = HatchModel(model.gen, model.cfg, model.card)
@@ -229,6 +229,38 @@ def table(results: list[Evaluated]) -> str:
     return "\n".join(lines)
 
 
+def plot_curves(metrics: Path, out: Path) -> Path:
+    """Training curves from a run's metrics.jsonl: L1 of the GAN and of its L1-only twin,
+    the adversarial terms, and the curriculum's stage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in metrics.read_text().splitlines() if x.strip()]
+    it = [r["iter"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
+    for key, name in (("gan/l1", "DM (L1 + GAN): L1"), ("l1/l1", "L1-only U-Net: L1")):
+        if key in rows[0]:
+            a.plot(it, [r[key] for r in rows], label=name)
+    a.set_xlabel("iteration")
+    a.set_ylabel("L1 on [-1, 1]")
+    a.legend()
+    ax2 = a.twinx()
+    ax2.step(it, [r["stage_max_solids"] for r in rows], color="grey", alpha=0.4, where="post")
+    ax2.set_ylabel("curriculum: max solids")
+    ax2.set_ylim(0.5, 6.5)
+    for key, name in (("gan/d", "D loss"), ("gan/g_adv", "G adversarial")):
+        if key in rows[0]:
+            b.plot(it, [r[key] for r in rows], label=name)
+    b.set_xlabel("iteration")
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
 def default_label(source: str, model: HatchModel) -> str:
     if source.endswith(":l1"):
         return "L1 U-Net"
@@ -290,6 +322,8 @@ def run_eval(ns: argparse.Namespace) -> int:
     )
     if data is not None and previews:
         cv2.imwrite(str(out / "grid.png"), result_grid(data, results, previews))
+    if ns.curves:
+        plot_curves(Path(ns.curves), out / "curves.png")
     print(text)
     print(f"\nwrote {out}/table.md, metrics.json" + (", grid.png" if previews else ""))
     if ns.update_card:

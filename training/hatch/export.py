@@ -18,49 +18,12 @@ import numpy as np
 import torch
 
 from daemon.hatch.infer import DEFAULT_FILL, ink_bbox, ink_of
-from daemon.models.hatch_nets import build_generator, count_parameters, noise_layers, noise_masks
+from daemon.models.hatch_nets import build_generator, count_parameters
 from daemon.weights import WEIGHTS_DIR, sha256_file
 from training.hatch.dataset import read_grey, read_manifest
 from training.hatch.train import generator_state
 
 MAX_WEIGHTS_BYTES = 30 * 1024 * 1024
-ONNX_OPSET = 17
-
-
-class OnnxGraph(torch.nn.Module):
-    """The generator with its dropout keep-masks as explicit inputs (ones = no noise)."""
-
-    def __init__(self, gen: torch.nn.Module) -> None:
-        super().__init__()
-        self.gen = gen.eval()
-
-    def forward(self, cnt, ill, tex, *noise):  # noqa: ANN001, ANN201 - traced
-        with noise_masks(self.gen, list(noise)):
-            out = self.gen(cnt, ill, tex)
-        return tuple(out[k] for k in sorted(out))
-
-
-def export_onnx(gen: torch.nn.Module, path: Path, size: int = 256) -> Path:
-    """Trace `gen` to ONNX with dynamic batch and size (needs the `onnx` package)."""
-    gen = gen.eval()
-    layers = noise_layers(gen)
-    x = (torch.ones(1, 1, size, size), torch.ones(1, 1, size, size), torch.ones(1, 4, size, size))
-    noise = [torch.ones(1, c, size // f, size // f) for _, c, f in layers]
-    with torch.no_grad():
-        outputs = sorted(gen(*x))
-    names = ["cnt", "ill", "tex"] + [f"noise{i}" for i in range(len(noise))]
-    axes = {n: {0: "batch", 2: "height", 3: "width"} for n in names + outputs}
-    torch.onnx.export(
-        OnnxGraph(gen),
-        (*x, *noise),
-        str(path),
-        input_names=names,
-        output_names=outputs,
-        dynamic_axes=axes,
-        opset_version=ONNX_OPSET,
-        dynamo=False,
-    )
-    return path
 
 
 def git_commit(root: Path) -> str:
@@ -121,10 +84,6 @@ def export(
     torch.save(half, pt)
     if pt.stat().st_size > MAX_WEIGHTS_BYTES:
         raise RuntimeError(f"{pt} is {pt.stat().st_size / 2**20:.1f} MB, over the 30 MB limit")
-    onnx_path = wdir / f"{name}.onnx"
-    # the ONNX copy is built from the fp16 weights the daemon loads, so both backends agree
-    gen.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in half.items()})
-    export_onnx(gen, onnx_path, int(cfg["size"]))
     root = Path(data_root or cfg["data"])
     manifest = root / "manifest.jsonl"
     ids = list(meta["train_ids"])
@@ -165,7 +124,6 @@ def export(
         "commit": git_commit(repo),
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "metrics": metrics or {},
-        "onnx": {"file": onnx_path.name, "sha256": sha256_file(onnx_path), "opset": ONNX_OPSET},
         "sha256": sha256_file(pt),
     }
     path = wdir / f"{name}.json"

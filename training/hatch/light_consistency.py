@@ -57,7 +57,9 @@ def case_id(shape: str, az: int) -> str:
 # ---- making the probe (needs Blender; run once, the result is committed) -------------------
 
 
-def make_probe(out: Path = PROBE_DIR, size: int = 128, samples: int = 4) -> list[Path]:
+def make_probe(
+    out: Path = PROBE_DIR, size: int = 128, samples: int = 4, azimuths: tuple[int, ...] = AZIMUTHS
+) -> list[Path]:
     from daemon.hatch.light import light_vector_world
     from daemon.hatch.tam import load_texture_set
     from daemon.imageio import save_png
@@ -70,7 +72,7 @@ def make_probe(out: Path = PROBE_DIR, size: int = 128, samples: int = 4) -> list
     t = math.radians(CAMERA_POLAR_DEG)
     offset = (0.0, -CAMERA_DISTANCE * math.sin(t), CAMERA_DISTANCE * math.cos(t))
     work = Path(tempfile.mkdtemp(prefix="dhi-probe-"))
-    lights = {az: light_vector_world(az, ELEVATION, right) for az in AZIMUTHS}
+    lights = {az: light_vector_world(az, ELEVATION, right) for az in azimuths}
     job = {
         "size": size,
         "samples": samples,
@@ -86,7 +88,7 @@ def make_probe(out: Path = PROBE_DIR, size: int = 128, samples: int = 4) -> list
                         "light_world": lights[az],
                         "dir": str(work / f"{shape}{az}"),
                     }
-                    for az in AZIMUTHS
+                    for az in azimuths
                 ],
             }
             for shape in SHAPES

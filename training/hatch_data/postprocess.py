@@ -17,6 +17,9 @@ import numpy as np
 from daemon.hatch.gnomon import GROUND_ALBEDO, render_gnomon, tone
 from daemon.hatch.tam import BLACK, WHITE, tam_render
 
+# 1: the first team training set (data/shad3s scenes 0-39); 2: object-rim pixels take their
+# N·L from the interior, so no midtone slivers run along the silhouette.
+POSTPROCESS_VERSION = 2
 OUTPUTS = ("cnt", "ill", "hi", "mid", "sha", "shw", "dif", "sk")
 
 
@@ -37,13 +40,37 @@ class Passes:
     lines: np.ndarray  # H x W float32: Freestyle line coverage 0..1
 
 
+def _silhouette_fill(p: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """On the object's rim, anti-aliasing mixes the object's N·L with the ground behind it;
+    take those pixels' value from their interior neighbours (normalised 3x3 box filter)."""
+    o8 = obj.astype(np.uint8)
+    interior = cv2.erode(o8, np.ones((3, 3), np.uint8)).astype(np.float32)
+    num = cv2.boxFilter(p * interior, -1, (3, 3), normalize=False)
+    den = cv2.boxFilter(interior, -1, (3, 3), normalize=False)
+    rim = obj & (interior == 0) & (den > 0)
+    out = p.copy()
+    out[rim] = num[rim] / den[rim]
+    return out
+
+
+def _snap_creases(p: np.ndarray, obj: np.ndarray, contrast: float = 0.08) -> np.ndarray:
+    """A toggle filter: where faces of different N·L meet, anti-aliased pixels (half lit, half
+    shaded) snap to the nearer of their neighbourhood's min and max (over object pixels), so no
+    one-pixel "midtone" slivers run along creases; smooth shading (low contrast) is left alone."""
+    k = np.ones((3, 3), np.uint8)
+    lo = cv2.erode(np.where(obj, p, np.float32(1e6)).astype(np.float32), k)
+    hi = cv2.dilate(np.where(obj, p, np.float32(-1e6)).astype(np.float32), k)
+    edge = obj & (hi - lo > contrast)
+    snapped = np.where(hi - p < p - lo, hi, lo)
+    return np.where(edge, snapped, p).astype(np.float32)
+
+
 def masks(passes: Passes, light_z: float, bp: Breakpoints) -> dict[str, np.ndarray]:
     """Boolean object/ground/mask arrays; hi, mid and sha partition the object exactly."""
     obj = np.abs(passes.index - 1.0) < 0.5
     ground = np.abs(passes.index - 2.0) < 0.5
-    # A 3x3 median snaps anti-aliased pixels on a crease (half lit, half shaded) to one side,
-    # so no one-pixel "midtone" slivers run along the edges between faces.
-    p = cv2.medianBlur(np.ascontiguousarray(passes.diffuse, np.float32), 3)
+    p = _silhouette_fill(np.ascontiguousarray(passes.diffuse, np.float32), obj)
+    p = _snap_creases(p, obj)
     hi = obj & (p >= bp.highlight)
     mid = obj & (p >= bp.midtone) & ~hi
     sha = obj & ~hi & ~mid

@@ -10,6 +10,7 @@ complete), then appends its manifest line. A rerun skips every finished sample.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
@@ -34,7 +35,7 @@ from daemon.imageio import save_png
 from training.hatch_data import manifest
 from training.hatch_data.blender import Blender
 from training.hatch_data.exr import ExrError, read_exr
-from training.hatch_data.postprocess import Breakpoints, Passes, sample_images
+from training.hatch_data.postprocess import POSTPROCESS_VERSION, Breakpoints, Passes, sample_images
 
 log = logging.getLogger("dhi.synth")
 
@@ -181,10 +182,18 @@ class Writer:
         listed = {r["id"] for r in manifest.read_jsonl(self.shard_manifest)}
         added = 0
         for meta in self.cfg.out.glob("s[1-6]/*/p*/meta.json"):
-            rec = manifest.record_for(self.cfg.out, meta.parent)
-            if rec["id"] in listed:
+            folder = meta.parent  # s<K>/<scene>/p<pose>: the id follows from the path
+            try:
+                sub, scene, pose = (
+                    int(folder.parts[-3][1:]),
+                    int(folder.parts[-2]),
+                    int(folder.name[1:]),
+                )
+            except ValueError:
                 continue
-            sub, scene = rec["subset"], rec["scene"]
+            if sample_id(sub, scene, pose) in listed:
+                continue
+            rec = manifest.record_for(self.cfg.out, folder)
             in_run = sub in self.cfg.subsets and 0 <= scene - self.cfg.first_scene < self.cfg.scenes
             if in_run and global_index(self.cfg, sub, scene) % self.cfg.shards == self.cfg.shard:
                 self._append(rec)
@@ -280,6 +289,7 @@ class Writer:
             },
             "variant": {"background": cfg.background, "shadows": cfg.shadows},
             "breakpoints": asdict(Breakpoints()),
+            "postprocess": POSTPROCESS_VERSION,
             "render": {
                 "engine": "CYCLES",
                 "samples": cfg.samples,
@@ -435,6 +445,8 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
     # Scenes whose every composite was degenerate stay pending; they do not block "finished".
     finished = all(sc["key"] in failed_scenes for sc in plan(cfg, work).scenes)
     shutil.rmtree(work, ignore_errors=True)  # kept above on errors: the worker logs are there
+    with contextlib.suppress(OSError):
+        (cfg.out / ".tmp").rmdir()  # only if empty: a racing run may still be writing
     count = writer.merge(finished=finished)
     return {
         "total": pl.total,
