@@ -4,8 +4,9 @@
     .venv/bin/python benchmarks/bench_plot.py --quick    # smaller, for a smoke run
 
 1. Ordering.  The same sketch-like stroke sets (random walks of 2-11 points in a 64 mm box,
-   50/200/1000 strokes) and the bundled vectoriser-style graph (samples/plot/house.graph.json,
-   strokes from graph_to_strokes) are ordered by
+   50/200/1000 strokes), the vectoriser's strokes for samples/lines/*.png (classical
+   segmenter, tiled) and the bundled house graph (samples/plot/house.graph.json, strokes from
+   graph_to_strokes) are ordered by
    vpype ``linesort`` (greedy), ``linesort --two-opt``, LKH-3 (elkai, exact 2n+1-node
    formulation, where it runs in reasonable time) and DHI (greedy + 2-opt/Or-opt + ILS).
    Pen-up length is measured the same way for all: from home (0, 0) through every stroke and
@@ -59,6 +60,23 @@ def vpype_order(strokes: list[np.ndarray], two_opt: bool) -> tuple[list[np.ndarr
     return [np.column_stack([ln.real, ln.imag]) for ln in out.layers[1]], dt
 
 
+def vectoriser_set() -> list[np.ndarray]:
+    """The vectoriser's strokes for samples/lines/*.png (classical segmenter), tiled 3 x 2."""
+    try:
+        from daemon.imageio import load_image
+        from daemon.vector.graph import vectorise
+    except ImportError as exc:
+        print(f"(no vectoriser outputs: {exc})")
+        return []
+    out: list[np.ndarray] = []
+    for i, path in enumerate(sorted((ROOT / "samples" / "lines").glob("*.png"))[:6]):
+        g = vectorise(load_image(path), segmenter="classical")
+        k = 30.0 / max(g.width, g.height)
+        dx, dy = 32.0 * (i % 3), 32.0 * (i // 3)
+        out += [np.asarray(st, float) * k + (dx, dy) for st in g.strokes if len(st) >= 2]
+    return out
+
+
 def timed(fn, *args, **kw):
     t0 = time.perf_counter()
     out = fn(*args, **kw)
@@ -82,6 +100,9 @@ def bench_order(sizes: list[int], lkh_max: int, seeds: int) -> None:
     for n in sizes:
         for seed in range(seeds):
             sets.append((f"sketch {n} #{seed}", sketch(n, seed)))
+    vec = vectoriser_set()
+    if vec:
+        sets.append((f"vectorised ({len(vec)})", vec))
     house = read_path(ROOT / "samples" / "plot" / "house.graph.json")
     sets.append(
         (f"house graph ({house.stroke_count})", [s * 64 / house.width for s in house.strokes()])
@@ -139,7 +160,11 @@ def bench_order(sizes: list[int], lkh_max: int, seeds: int) -> None:
 
 
 def bench_stream(lines_n: int) -> None:
-    from daemon.plot.fakegrbl import FakeGrbl
+    """The emulator runs in its own process (as the controller would), so the sender and the
+    emulator do not share one interpreter lock."""
+    import signal
+    import subprocess
+
     from daemon.plot.grbl import GrblStreamer, Job, open_port
 
     rng = np.random.default_rng(0)
@@ -150,13 +175,19 @@ def bench_stream(lines_n: int) -> None:
     print(
         f"\n== streaming {len(lines)} short G1 lines ({nbytes} bytes) to the emulator at 115200 baud"
     )
-    print(
-        f"{'mode':<20}{'seconds':>9}{'bytes/s':>10}{'of line rate':>14}{'overflow':>10}{'lines ok':>10}"
-    )
+    print(f"{'mode':<12}{'seconds':>9}{'bytes/s':>10}{'of line rate':>14}  emulator")
     results = {}
     for mode in ("count", "response"):
-        with FakeGrbl(speed=0, baud=115200) as emu:
-            port = open_port(emu.path)
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "daemon.plot.fakegrbl", "--speed", "0", "--baud", "115200"],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert emu.stdout is not None
+            path = emu.stdout.readline().strip()
+            port = open_port(path)
             try:
                 s = GrblStreamer(port, mode=mode)
                 s.connect()
@@ -165,17 +196,17 @@ def bench_stream(lines_n: int) -> None:
                 dt = time.perf_counter() - t0
             finally:
                 port.close()
-            ok = emu.lines_ok
+        finally:
+            emu.send_signal(signal.SIGINT)
+            tail = emu.communicate(timeout=10)[0].strip()
         rate = nbytes / dt
         results[mode] = dt
-        print(
-            f"{mode:<20}{dt:9.2f}{rate:10.0f}{rate / line_rate:13.1%}{emu.overflow_bytes:10d}{ok:10d}"
-        )
+        print(f"{mode:<12}{dt:9.2f}{rate:10.0f}{rate / line_rate:13.1%}  {tail}")
         assert res.acked == len(lines)
     print(
         f"character counting is {results['response'] / results['count']:.2f}x faster than send-response"
     )
-    print("(the wire time alone is", f"{nbytes / line_rate:.2f} s; status polls add '?' bytes)")
+    print(f"(the wire time alone is {nbytes / line_rate:.2f} s; status polls add '?' bytes)")
 
 
 def main() -> int:

@@ -77,7 +77,7 @@ def load(endpoint: str, clients: int, per_client: int, img: np.ndarray) -> dict[
 
 def batching(tmp: Path, quick: bool) -> None:
     img = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
-    total = 32 if quick else 96  # requests per level
+    total = 24 if quick else 96  # requests per level
     results: dict[str, dict[int, dict[str, float]]] = {}
     for label, extra in (
         ("off", ("--max-batch", "1")),

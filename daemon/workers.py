@@ -197,6 +197,7 @@ class WorkerProcess:
             "DHI_DEVICE": self.device,
             "DHI_WORKER_INDEX": str(self.index),
             "DHI_LIMITS": json.dumps(self.limits.as_dict()),
+            "DHI_SUPERVISOR_PID": str(os.getpid()),
         }
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "daemon.workers", endpoint, self.log_level],
@@ -377,9 +378,12 @@ def _die_with_parent() -> None:
 def worker_main(endpoint: str, log_level: str = "info") -> int:
     from daemon import device, logs
 
-    logs.setup(log_level)
     _die_with_parent()
-    parent = os.getppid()
+    # The daemon may have died before PDEATHSIG was armed: then this worker is an orphan.
+    parent = int(os.environ.get("DHI_SUPERVISOR_PID", os.getppid()))
+    if os.getppid() != parent:
+        return 0
+    logs.setup(log_level)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the daemon decides when workers stop
     registry = ops.load_all()
     dev = device.current()

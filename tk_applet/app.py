@@ -339,10 +339,7 @@ class AppletApp:
 
     def preview_pixels(self) -> np.ndarray:
         """The preview as Tk shows it, read back from the photo (for tests)."""
-        rows = self.root.tk.call(self.preview_photo, "data")
-        return np.array(
-            [[int(c[1:3], 16) for c in self.root.tk.splitlist(row)] for row in rows], np.uint8
-        )
+        return photo.read_back(self.preview_photo)[:, :, 0]
 
     # ---- settings sync ------------------------------------------------------------------
 
@@ -394,8 +391,9 @@ class AppletApp:
             self._adopt(snap["settings"])
         elif revision > self.known_revision and not self.unsynced and not self.dial.dragging:
             self.known_revision = revision
-            self._adopt(snap["settings"])
-            self.say("Settings were changed by another client (GIMP); the applet follows.")
+            if snap["settings"] != self.settings():  # not merely our own Apply's echo
+                self._adopt(snap["settings"])
+                self.say("Settings were changed by another client (GIMP); the applet follows.")
         if snap.get("warning"):
             self.say(f"Daemon: {snap['warning']}", error=True)
         # Follow the contour GIMP last sent, when that is the chosen source.

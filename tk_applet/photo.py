@@ -32,7 +32,8 @@ def pnm_bytes(arr: np.ndarray) -> bytes:
 
 def show(photo: tk.PhotoImage, arr: np.ndarray) -> None:
     """Replace the photo's pixels (and size) with `arr`."""
-    photo.configure(data=pnm_bytes(arr), format="PPM")
+    # Width and height 0 let the photo take the data's size (a set size would clip it).
+    photo.configure(width=0, height=0, data=pnm_bytes(arr), format="PPM")
 
 
 def new_photo(master: tk.Misc, arr: np.ndarray) -> tk.PhotoImage:
@@ -92,3 +93,16 @@ def texture_strip(tones: np.ndarray, tile: int = 36) -> np.ndarray:
             parts.append(gap)
         parts.append(c)
     return np.hstack(parts)
+
+
+def read_back(photo: tk.PhotoImage) -> np.ndarray:
+    """The photo's pixels as Tk holds them, H×W×3 uint8 (slow: for tests and checks)."""
+    tcl = photo.tk
+    rows = tcl.splitlist(tcl.call(photo, "data"))
+    return np.array(
+        [
+            [(int(c[1:3], 16), int(c[3:5], 16), int(c[5:7], 16)) for c in tcl.splitlist(row)]
+            for row in rows
+        ],
+        np.uint8,
+    ).reshape(len(rows), -1, 3)

@@ -291,14 +291,22 @@ def normalise_lines(grey: np.ndarray) -> np.ndarray:
     return np.round(255.0 * (1.0 - ink)).astype(np.uint8)
 
 
-def texture_window(tex: np.ndarray, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
-    """A random (4, h, w) window of a (4, H, W) texture set, with wrap-around: the sets are
-    tileable, so any origin in the tile is valid (and windows larger than the tile repeat)."""
+def texture_window(
+    tex: np.ndarray,
+    h: int,
+    w: int,
+    rng: np.random.Generator,
+    origin: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """A (4, h, w) window of a (4, H, W) texture set from `origin` (row, col), or from a
+    random one; with wrap-around, as the sets are tileable and `tam_render` tiles them."""
     if tex.ndim != 3 or tex.shape[0] != 4:
         raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {tex.shape}")
     _, th, tw = tex.shape
-    y = int(rng.integers(0, th))
-    x = int(rng.integers(0, tw))
+    if origin is None:
+        y, x = int(rng.integers(0, th)), int(rng.integers(0, tw))
+    else:
+        y, x = int(origin[0]) % th, int(origin[1]) % tw
     big = np.tile(tex, (1, -(-(h + y) // th), -(-(w + x) // tw)))
     return big[:, y : y + h, x : x + w]
 

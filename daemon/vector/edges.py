@@ -69,14 +69,17 @@ class EdgeResult:
 
 @dataclass
 class _Samples:
-    """Bilinear taps of every sample of a batch of rectangles."""
+    """Sample points of a batch of rectangles, laid out as OpenCV remap maps."""
 
     owner: np.ndarray  # (S,) pair index of each sample
-    idx: np.ndarray  # (S, 4) flat pixel indices
-    w: np.ndarray  # (S, 4) bilinear weights
+    map_x: np.ndarray  # (rows, REMAP_COLS) float32 x of each sample (padded)
+    map_y: np.ndarray
     along_u: np.ndarray  # (S,) distance from u along the segment, px
     along_v: np.ndarray  # (S,) distance from v along the segment, px
     count: np.ndarray  # (M,) samples per pair
+
+
+REMAP_COLS = 4096  # cv2.remap maps must stay below 32767 in each dimension
 
 
 def _across_offsets(beta: float) -> np.ndarray:
@@ -103,28 +106,25 @@ def _sample(points: np.ndarray, pairs: np.ndarray, beta: float, shape: tuple[int
     pts = pts.reshape(-1, 2)
     owner = np.repeat(owner_a, n_w)
     along = np.repeat(t * length[owner_a], n_w)
-    h, w_ = shape
-    x = np.clip(pts[:, 0], 0, w_ - 1)
-    y = np.clip(pts[:, 1], 0, h - 1)
-    x0 = np.minimum(np.floor(x).astype(np.int64), w_ - 2) if w_ > 1 else np.zeros(len(x), np.int64)
-    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
-    fx, fy = x - x0, y - y0
-    x1 = np.minimum(x0 + 1, w_ - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    idx = np.stack([y0 * w_ + x0, y0 * w_ + x1, y1 * w_ + x0, y1 * w_ + x1], axis=1)
-    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
+    n = len(pts)
+    rows = max(1, -(-n // REMAP_COLS))
+    mx = np.zeros(rows * REMAP_COLS, np.float32)
+    my = np.zeros(rows * REMAP_COLS, np.float32)
+    mx[:n], my[:n] = pts[:, 0], pts[:, 1]
     return _Samples(
         owner,
-        idx,
-        wts.astype(np.float32),
+        mx.reshape(rows, REMAP_COLS),
+        my.reshape(rows, REMAP_COLS),
         along,
         np.repeat(length, n_along * n_w) - along,
         n_along * n_w,
     )
 
 
-def _gather(s: _Samples, flat: np.ndarray) -> np.ndarray:
-    return np.einsum("sk,sk->s", flat[s.idx], s.w)
+def _gather(s: _Samples, image: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 H x W image at every sample point (edges replicated)."""
+    out = cv2.remap(image, s.map_x, s.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[: len(s.owner)].astype(np.float64)
 
 
 def _mean_per_pair(s: _Samples, values: np.ndarray, m: int) -> np.ndarray:
@@ -151,9 +151,9 @@ def edge_response(
     gap = np.zeros(len(pairs), np.float64)
     if len(pairs) == 0:
         return eta, gap
-    fe = np.ascontiguousarray(p_edge, dtype=np.float32).ravel()
-    fv = np.ascontiguousarray(p_vertex, dtype=np.float32).ravel()
-    fi = None if ink is None else np.ascontiguousarray(ink, dtype=np.float32).ravel()
+    fe = np.ascontiguousarray(p_edge, dtype=np.float32)
+    fv = np.ascontiguousarray(p_vertex, dtype=np.float32)
+    fi = None if ink is None else np.ascontiguousarray(ink, dtype=np.float32)
     n_w = len(_across_offsets(beta))
     pts = np.asarray(points, np.float64)
     lengths = np.hypot(*(pts[pairs[:, 1]] - pts[pairs[:, 0]]).T)
@@ -391,7 +391,7 @@ def infer_edges(
         if m == 0:
             history.append(current)
             continue
-        residual = (ink_f - render_graph(pts, current, shape, pen_width)).ravel()
+        residual = ink_f - render_graph(pts, current, shape, pen_width)
         r = _gather(s, residual)
         ru = np.bincount(s.owner, weights=r * half_u, minlength=m) / np.maximum(
             np.bincount(s.owner, weights=half_u, minlength=m), 1

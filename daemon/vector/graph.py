@@ -142,24 +142,17 @@ def check_drawing(gray: np.ndarray, ink: np.ndarray | None = None) -> list[str]:
 
 
 def estimate_pen_width(ink: np.ndarray) -> float:
-    """The ink's stroke width in px: its area over its centreline's length.
+    """The ink's stroke width in px: twice its area over its outline's length.
 
-    The centreline is the skeleton; its length counts each 4-neighbour link as 1 px and each
-    diagonal link not already bridged by two 4-links as √2 px.
+    A stroke of length L and width w has area L·w and an outline of about 2·L (both sides;
+    the ends and the holes of loops count too, and nearly cancel).
     """
-    if not ink.any():
+    u8 = np.ascontiguousarray(ink, dtype=np.uint8)
+    contours, _ = cv2.findContours(u8, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+    perimeter = sum(cv2.arcLength(c, True) for c in contours)
+    if perimeter <= 0:
         return 1.0
-    sk = skeletonize(ink)
-    if not sk.any():
-        return 1.0
-    s = sk.astype(np.int32)
-    right = s[:, :-1] & s[:, 1:]
-    down = s[:-1, :] & s[1:, :]
-    diag = (s[:-1, :-1] & s[1:, 1:] & ~(s[:-1, 1:] | s[1:, :-1]) & 1).sum() + (
-        s[:-1, 1:] & s[1:, :-1] & ~(s[:-1, :-1] | s[1:, 1:]) & 1
-    ).sum()
-    length = float(right.sum() + down.sum()) + np.sqrt(2.0) * float(diag) + 1.0
-    return float(max(1.0, ink.sum() / length))
+    return float(max(1.0, 2.0 * float(u8.sum()) / perimeter))
 
 
 # ---- masks ----------------------------------------------------------------------------------

@@ -129,9 +129,13 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
     branch = sk & (runs >= 3)
     node_lab, n_nodes = ndimage.label(branch, structure=np.ones((3, 3)))
     if n_nodes:
-        nodes = np.asarray(
-            ndimage.center_of_mass(branch, node_lab, range(1, n_nodes + 1)), np.float64
-        )[:, ::-1].astype(np.float32)
+        r, c = np.nonzero(branch)
+        lab = node_lab[r, c]
+        cnt = np.bincount(lab, minlength=n_nodes + 1)[1:]
+        nodes = np.stack(
+            [np.bincount(lab, c, n_nodes + 1)[1:] / cnt, np.bincount(lab, r, n_nodes + 1)[1:] / cnt],
+            axis=1,
+        ).astype(np.float32)
     else:
         nodes = np.zeros((0, 2), np.float32)
     # Which node touches each pixel (for the arc ends): grow node labels by one pixel.
@@ -228,11 +232,15 @@ def chain_vertices(
         return empty
     skeleton = skeletonize(edge_bin)
     # Distance from each pixel to the nearest island, and which island that is.
+    # Distance to the nearest island (cv2: fast); which island, by a k-d tree of island pixels.
     if islands.any():
-        near_island, (ri, ci) = ndimage.distance_transform_edt(~islands, return_indices=True)
+        near_island = cv2.distanceTransform((~islands).astype(np.uint8), cv2.DIST_L2, 5)
+        ir, ic = np.nonzero(islands)
+        island_tree = cKDTree(np.stack([ic, ir], axis=1))
+        island_of = vertices.labels[ir, ic] - 1
     else:
-        near_island = np.full(islands.shape, np.inf)
-        ri = ci = None
+        near_island = np.full(islands.shape, np.inf, np.float32)
+        island_tree = None
     radii = island_radii(vertices)
     reach = (float(radii.max()) if len(radii) else 0.0) + grow + min_gap
     # Thinning bends a line's last pen/2 px towards a corner of its flat end: corners that
@@ -244,9 +252,9 @@ def chain_vertices(
 
     def island_at(x: float, y: float) -> int | None:
         xi, yi = int(round(x)), int(round(y))
-        if ri is None or near_island[yi, xi] > reach:
+        if island_tree is None or near_island[yi, xi] > reach:
             return None
-        return int(vertices.labels[ri[yi, xi], ci[yi, xi]]) - 1
+        return int(island_of[island_tree.query((xi, yi))[1]])
 
     # Branch nodes near an island are that island; the others are new vertices.
     node_vertex: list[int] = []

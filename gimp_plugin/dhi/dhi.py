@@ -413,7 +413,9 @@ def _prefill_from_daemon(client: dhi_client.Client, config: Gimp.ProcedureConfig
             config.set_property(prop, kind(value))
     if s.get("variant") in {v for v, _ in VARIANTS}:
         config.set_property("variant", s["variant"])
-    return f"Light and texture from the DHI applet (settings revision {reply.get('revision', 0)})."
+    if not reply.get("revision"):
+        return "Defaults: the DHI applet has not picked a light yet."
+    return f"Light and texture as last set in the DHI applet (revision {reply['revision']})."
 
 
 def _hatch_dialog(procedure, config, note: str) -> bool:
@@ -1069,8 +1071,8 @@ class DhiPlugIn(Gimp.PlugIn):
             )
             p.add_string_argument(
                 "texture",
-                "_Texture set",
-                "bundled set name or folder; empty = the default set",
+                "_Texture set (empty: default)",
+                "a bundled texture set name; empty = the default set",
                 "",
                 RW,
             )

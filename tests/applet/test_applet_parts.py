@@ -128,7 +128,8 @@ def test_applet_link_pushes_settings_and_tracks_restarts(tmp_path: Path) -> None
         d = start_daemon(tmp_path, endpoint=endpoint, env=env)
         back = _wait_for(link.events, lambda e: isinstance(e, StateEvent) and e.snapshot)
         assert back.restarted
-        _wait_for(link.events, lambda e: isinstance(e, StateEvent) and e.pushed)
+        if not back.pushed:  # delivered with the first beat, or the one after
+            _wait_for(link.events, lambda e: isinstance(e, StateEvent) and e.pushed)
         with Client(endpoint, timeout=5) as c:
             assert c.call("settings_get").result["settings"]["azimuth"] == 99.0
 
@@ -137,7 +138,8 @@ def test_applet_link_pushes_settings_and_tracks_restarts(tmp_path: Path) -> None
         _wait_for(link.events, lambda e: getattr(e, "kind", "") == "sleep")  # a progress event
         stop_daemon(d)
         done = _wait_for(link.events, lambda e: isinstance(e, DoneEvent) and e.kind == "sleep")
-        assert done.error and done.code in ("aborted", "unavailable", "timeout")
+        # A clean shutdown cancels it ("the daemon is shutting down"); a crash is noticed.
+        assert done.error and done.code in ("cancelled", "aborted", "unavailable", "timeout")
         # The job thread is free again: a call now fails fast, naming the command to run.
         link.call("ping", "ping")
         ping = _wait_for(link.events, lambda e: isinstance(e, DoneEvent) and e.kind == "ping")

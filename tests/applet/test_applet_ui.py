@@ -113,9 +113,11 @@ def cube_contour(size: int = 320) -> np.ndarray:
     return rgba
 
 
-@pytest.fixture
-def hatch_daemon(tmp_path: Path):
-    d = start_daemon(tmp_path, "--workers", "2", env={"DHI_CONFIG_DIR": str(tmp_path / "cfg")})
+@pytest.fixture(scope="module")
+def hatch_daemon(tmp_path_factory: pytest.TempPathFactory):
+    """One daemon with a config folder of its own, shared by the tests that do not stop it."""
+    tmp = tmp_path_factory.mktemp("applet-daemon")
+    d = start_daemon(tmp, "--workers", "2", env={"DHI_CONFIG_DIR": str(tmp / "cfg")})
     yield d
     stop_daemon(d)
 
@@ -213,12 +215,15 @@ def test_applet_drag_texture_apply_and_screenshot(xvfb: str, hatch_daemon) -> No
         assert app.result.shape[:2] == app.contour.shape[:2]
         assert app.result_info["azimuth"] == pytest.approx(app.azimuth)
         assert app.result_info["texture"] == name
-        shown = np.array(root.tk.splitlist(root.tk.call(app.result_photo, "data")))
-        assert shown.size > 0
-        # The hatching added ink beyond the contour's own lines.
+        # The result window shows the hatching: more ink than the contour's own lines.
+        from tk_applet import photo
+
+        shown = photo.read_back(app.result_photo)
+        assert shown.shape == (300, 300, 3)  # the 320² canvas scaled to fit 300²
         contour_ink = (255 - cv2.cvtColor(app.contour[:, :, :3], cv2.COLOR_RGB2GRAY)).mean()
         result_ink = (255 - cv2.cvtColor(app.result, cv2.COLOR_RGB2GRAY)).mean()
-        assert result_ink > contour_ink
+        shown_ink = (255 - cv2.cvtColor(shown, cv2.COLOR_RGB2GRAY)).mean()
+        assert result_ink > contour_ink + 1.0 and shown_ink > contour_ink + 1.0
 
         # Clicking the result re-runs with a new seed.
         first_seed = app.seed
@@ -299,7 +304,7 @@ def test_applet_bad_inputs_show_messages(xvfb: str, hatch_daemon, tmp_path: Path
         bad.write_bytes(b"\x89PNG broken")
         app.load_contour_file(str(bad), "file")
         pump(root, lambda: "Contour not loaded" in app.message.cget("text"))
-        assert app.contour is None
+        assert app.contour_mode == "daemon" and app.contour_info.get("name") != str(bad)
 
         # The clipboard: text that is no path is refused; a copied file's URI is loaded.
         root.clipboard_clear()
@@ -310,14 +315,8 @@ def test_applet_bad_inputs_show_messages(xvfb: str, hatch_daemon, tmp_path: Path
         root.clipboard_clear()
         root.clipboard_append(f"file://{good_png}")
         app.paste()
-        pump(root, lambda: app.contour is not None, what="the pasted contour")
-        assert app.contour_mode == "clipboard" and app.contour.shape[:2] == (200, 200)
-        app.contour, app.contour_mode = None, "daemon"  # back to "what GIMP sent"
-
-        # Apply with nothing to hatch: the daemon holds no contour.
-        app.apply_button.invoke()
-        pump(root, lambda: app.job_ticket is None, timeout=60)
-        assert "no contour image" in app.message.cget("text")
+        pump(root, lambda: app.contour_mode == "clipboard", what="the pasted contour")
+        assert app.contour.shape[:2] == (200, 200)
         assert (app.azimuth, app.elevation) == (az, 12)
     finally:
         app.close()
@@ -354,6 +353,11 @@ def test_applet_survives_daemon_down_and_restart(xvfb: str, tmp_path: Path) -> N
         # Settings persisted across the restart, and the applet still shows them.
         assert daemon_settings(endpoint)["elevation"] == 20.0
         assert (app.azimuth, app.elevation) == (10.0, 20.0)
+        # The restarted daemon holds no contour: Apply on "what GIMP sent" says so.
+        app.contour, app.contour_mode = None, "daemon"
+        app.apply_button.invoke()
+        pump(root, lambda: app.job_ticket is None, timeout=60)
+        assert "no contour image" in app.message.cget("text")
     finally:
         app.close()
         if d is not None:

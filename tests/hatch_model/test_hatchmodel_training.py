@@ -42,9 +42,19 @@ def test_hatchmodel_dataset_reads_the_format() -> None:
     assert s["tex"].shape == (4, 64, 64) and s["masks"].shape == (4, 64, 64)
     for v in s.values():
         assert v.dtype == np.float32 and v.min() >= -1.0 and v.max() <= 1.0
-    # texture windows are random crops: two draws differ
-    other = data.load(0, rng=np.random.default_rng(1))
-    assert not np.array_equal(s["tex"], other["tex"])
+    # "aligned" windows are the ones the sketch was rendered from: its strokes are the
+    # nested textures' strokes (outside the contour lines)
+    from daemon.hatch.infer import from_unit
+
+    native = Shad3sDataset(FIXTURE, "train", size=128).load(0)  # the fixture's own size
+    sk, cnt = from_unit(native["sk"][0]) < 128, from_unit(native["cnt"][0]) < 128
+    darkest = np.minimum.accumulate(from_unit(native["tex"]), axis=0)[3] < 128
+    hatch = sk & ~cnt
+    assert hatch.sum() > 0 and (hatch & darkest).sum() >= 0.9 * hatch.sum()
+    # "random" windows are independent random crops: two draws differ
+    rnd = Shad3sDataset(FIXTURE, "train", size=64, texture_windows="random")
+    a = rnd.load(0, rng=np.random.default_rng(0))["tex"]
+    assert not np.array_equal(a, rnd.load(0, rng=np.random.default_rng(1))["tex"])
     assert set(data.indices_upto(1)) < set(range(len(data)))
     held = Shad3sDataset(FIXTURE, "test", size=64)
     assert len(held) > 0 and not {e.id for e in held.entries} & {e.id for e in data.entries}

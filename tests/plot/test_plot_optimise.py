@@ -6,6 +6,8 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from plot_helpers import sketch
 
 from daemon.plot.optimise import (
@@ -106,3 +108,18 @@ def test_lkh_order_when_elkai_is_installed() -> None:
 def test_unknown_order_is_rejected() -> None:
     with pytest.raises(OptimiseError, match="unknown order"):
         order_strokes(sketch(3), HOME, "tsp-magic")
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 60), st.integers(0, 10_000), st.sampled_from(["greedy", "2opt"]))
+def test_ordering_is_a_permutation_with_orientations(n: int, seed: int, method: str) -> None:
+    strokes = sketch(n, seed=seed)
+    out = order_strokes(strokes, HOME, method, time_limit=30.0)
+    assert _segments(out) == _segments(strokes)
+    again = order_strokes(strokes, HOME, method, time_limit=30.0)
+    assert all(np.array_equal(a, b) for a, b in zip(out, again, strict=True))  # deterministic
+    if method == "2opt":
+        assert (
+            pen_up_length(out, HOME)
+            <= pen_up_length(order_strokes(strokes, HOME, "greedy"), HOME) + 1e-6
+        )

@@ -96,8 +96,12 @@ def test_feed_hold_pauses_and_resume_finishes() -> None:
         acked_while_paused: list[int] = []
         t = threading.Thread(target=driver)
         t.start()
+        t0 = time.monotonic()
         result = plot_program(program, PlotOptions(port=emu.path), control)
+        elapsed = time.monotonic() - t0
         t.join()
+        # `?` at most 5 Hz, plus the few forced ones (connect, pause, resume, the end).
+        assert emu.log.realtime.count(b"?") <= 5 * elapsed + 6
         assert result.acked == len(program.lines)
         assert states and states[0].startswith("<Hold:0")
         assert acked_while_paused[0] == acked_while_paused[1]  # nothing ran while held
@@ -217,7 +221,7 @@ def test_resume_after_the_sender_is_killed(tmp_path: Path, state_dir: Path) -> N
     from daemon.plot.readers import read_path
 
     program = prepare(read_path(drawing), load_profile("grbl-z")).program()
-    with FakeGrbl(speed=25, reset_on_open=False) as emu:
+    with FakeGrbl(speed=25) as emu:  # resets on open, like a USB Arduino
         env = {**os.environ, "DHI_STATE_DIR": str(state_dir), "PYTHONPATH": str(REPO)}
         cmd = [sys.executable, "-m", "daemon.plot.cli", "plot", str(drawing), "--port", emu.path,
                "--profile", "grbl-z", "-q", "--banner-timeout", "3"]  # fmt: skip

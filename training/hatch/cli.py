@@ -120,4 +120,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-light", action="store_true", help="skip the light-consistency probe")
     p.add_argument("--update-card", action="store_true", help="write metrics into the cards")
     p.add_argument("--curves", help="a run's metrics.jsonl: also plot its training curves")
+    p.add_argument(
+        "--texture-study",
+        action="store_true",
+        help="light consistency of the first model with every bundled texture set",
+    )
     p.set_defaults(func=cmd_eval)

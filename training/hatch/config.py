@@ -23,6 +23,11 @@ class TrainConfig:
     split: str = "train"
     eval_split: str = "test"
     size: int = 256
+    # "aligned": each sample's texture inputs are the windows its sketch was rendered from
+    # (meta.json texture.offset), so L1 can learn which tone shows where; "random": an
+    # independent random crop, the seed's practice (the strokes' phase is then unpredictable
+    # and L1 favours blank paper wherever a tone covers less than half the pixels).
+    texture_windows: str = "aligned"
     # model (HatchNetConfig fields)
     model: dict[str, Any] = field(default_factory=lambda: {"variant": "dm", "ngf": 16, "ndf": 16})
     # optimisation (pix2pix / thesis defaults)
@@ -79,6 +84,8 @@ class TrainConfig:
             raise ConfigError("batch and iterations must be >= 1")
         if not self.curriculum or any(not 1 <= k <= 6 for k in self.curriculum):
             raise ConfigError("curriculum must list max solid counts in [1, 6], e.g. [1, 2, 3]")
+        if self.texture_windows not in ("aligned", "random"):
+            raise ConfigError('texture_windows must be "aligned" or "random"')
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError('device must be "auto", "cpu" or "cuda"')
 

@@ -109,12 +109,16 @@ class Shad3sDataset:
         masks: bool = False,
         subsets: tuple[int, ...] | None = None,
         seed: int = 0,
+        texture_windows: str = "aligned",
     ) -> None:
         self.root = Path(root)
         self.split = split
         self.size = size
         self.masks = masks
         self.subsets = subsets
+        if texture_windows not in ("aligned", "random"):
+            raise DatasetError('texture_windows must be "aligned" or "random"')
+        self.texture_windows = texture_windows
         self.rng = np.random.default_rng(seed)
         self.textures = TextureCache(size)
         self.entries: list[Entry] = []
@@ -135,6 +139,17 @@ class Shad3sDataset:
         """Indices of samples whose subset allows at most `max_solids` solids."""
         return np.array([i for i, e in enumerate(self.entries) if e.subset <= max_solids], int)
 
+    def texture_offset(self, e: Entry) -> tuple[int, int]:
+        """The sketch's texture origin, in the scaled texture's pixels of this dataset's size."""
+        try:
+            meta = json.loads((e.folder / "meta.json").read_text())
+            oy, ox = meta["texture"]["offset"]
+            native = int(meta.get("size", self.size))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DatasetError(f"{e.folder}/meta.json has no texture offset ({exc})") from None
+        k = self.size / native  # the same origin after resizing the sample to `size`
+        return int(round(oy * k)), int(round(ox * k))
+
     def __len__(self) -> int:
         return len(self.entries)
 
@@ -145,7 +160,13 @@ class Shad3sDataset:
         out = {k: to_unit(read_grey(e.folder / f"{k}.png", self.size))[None] for k in INPUT_FILES}
         out["sk"] = to_unit(read_grey(e.folder / "sk.png", self.size))[None]
         h, w = out["cnt"].shape[1:]
-        tex = texture_window(self.textures.get(e.texture), h, w, rng)
+        tex_set = self.textures.get(e.texture)
+        if self.texture_windows == "aligned":
+            # the window the renderer tiled the sketch's texture from (meta.json texture.offset)
+            offset = self.texture_offset(e)
+            tex = texture_window(tex_set, h, w, np.random.default_rng(0), origin=offset)
+        else:
+            tex = texture_window(tex_set, h, w, rng)
         out["tex"] = to_unit(tex)
         if self.masks:
             out["masks"] = np.stack(

@@ -261,6 +261,23 @@ def plot_curves(metrics: Path, out: Path) -> Path:
     return out
 
 
+def subset_table(results: list[Evaluated]) -> str:
+    """The progressive view (Fig. 4.7 / Table 4.2): PSNR / SSIM per max solid count."""
+    keys = sorted({k for r in results for k in r.metrics.get("per_subset", {})}, key=str)
+    if not keys:
+        return ""
+    head = "| Model | " + " | ".join(f"≤{k} solids" for k in keys) + " |"
+    lines = [head, "|---|" + "---|" * len(keys)]
+    for r in results:
+        per = r.metrics.get("per_subset", {})
+        cells = [
+            f"{per[k]['psnr']:.2f} dB / {per[k]['ssim']:.3f} (n={per[k]['n']})" if k in per else "–"
+            for k in keys
+        ]
+        lines.append(f"| {r.label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def default_label(source: str, model: HatchModel) -> str:
     if source.endswith(":l1"):
         return "L1 U-Net"
@@ -308,7 +325,20 @@ def run_eval(ns: argparse.Namespace) -> int:
             lc, sheet = light_consistency(r.model)
             r.metrics["light_consistency"] = lc
             cv2.imwrite(str(out / f"light_{slug(r.label)}.png"), sheet)
+    if ns.texture_study and not ns.no_light:
+        # Fig. 4.8's TXR axis on the probe: the same shapes and lights, every bundled texture
+        from daemon.hatch.tam import TEXTURE_SETS
+        from training.hatch.light_consistency import light_consistency
+
+        study = {}
+        for name in TEXTURE_SETS:
+            lc, _ = light_consistency(results[0].model, texture=name)
+            study[name] = {k: lc[k] for k in ("mean_correlation", "mean_shadow_error_deg")}
+        results[0].metrics["light_consistency_by_texture"] = study
     text = table(results)
+    per = subset_table(results)
+    if per:
+        text += "\n\nPSNR / SSIM per subset (held-out scenes):\n\n" + per
     if not ns.no_light:
         ref = ground_truth_light_consistency()
         text += (

@@ -189,13 +189,15 @@ def score_case(folder: Path, sketch: np.ndarray) -> dict[str, Any]:
     return {"correlation": corr, "shadow_error_deg": err}
 
 
-def hatch_probe(model: HatchModel, folder: Path, seed: int = 0) -> np.ndarray:
+def hatch_probe(
+    model: HatchModel, folder: Path, seed: int = 0, texture: str = TEXTURE
+) -> np.ndarray:
     """The model's sketch of one probe case, straight in the training framing (uint8)."""
     from daemon.hatch.tam import load_texture_set
 
     cnt = read(folder, "cnt")
     ill = read(folder, "ill")
-    tex = scale_texture(load_texture_set(TEXTURE), model.size / TAM_REFERENCE_SIZE)
+    tex = scale_texture(load_texture_set(texture), model.size / TAM_REFERENCE_SIZE)
     if cnt.shape[0] != model.size:
         cnt = cv2.resize(cnt, (model.size, model.size), interpolation=cv2.INTER_AREA)
         ill = cv2.resize(ill, (model.size, model.size), interpolation=cv2.INTER_AREA)
@@ -208,7 +210,9 @@ def hatch_probe(model: HatchModel, folder: Path, seed: int = 0) -> np.ndarray:
     return sketch
 
 
-def light_consistency(model: HatchModel, probe: Path = PROBE_DIR) -> tuple[dict, np.ndarray]:
+def light_consistency(
+    model: HatchModel, probe: Path = PROBE_DIR, texture: str = TEXTURE
+) -> tuple[dict, np.ndarray]:
     """Scores over every probe case, and a contact sheet (rows: shapes, columns: azimuths)."""
     from daemon.hatch.demo import light_badge
 
@@ -218,7 +222,7 @@ def light_consistency(model: HatchModel, probe: Path = PROBE_DIR) -> tuple[dict,
         cells = []
         for az in AZIMUTHS:
             folder = probe / case_id(shape, az)
-            sketch = hatch_probe(model, folder)
+            sketch = hatch_probe(model, folder, texture=texture)
             cases[case_id(shape, az)] = score_case(folder, sketch)
             cells.append(light_badge(np.repeat(sketch[:, :, None], 3, axis=2), az, ELEVATION))
         rows.append(np.concatenate(cells, axis=1))
@@ -248,6 +252,7 @@ def light_consistency(model: HatchModel, probe: Path = PROBE_DIR) -> tuple[dict,
             for s in SHAPES
         },
         "elevation": ELEVATION,
+        "texture": texture,
         "per_case": {
             k: {kk: (round(v, 3) if isinstance(v, float) else v) for kk, v in c.items()}
             for k, c in cases.items()

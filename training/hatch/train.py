@@ -86,7 +86,14 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed + 1000 * self.rank)
         self.masks = self.net_cfg.variant != "dm"
         root = Path(data_root or cfg.data)
-        self.data = Shad3sDataset(root, cfg.split, cfg.size, masks=self.masks, seed=cfg.seed)
+        self.data = Shad3sDataset(
+            root,
+            cfg.split,
+            cfg.size,
+            masks=self.masks,
+            seed=cfg.seed,
+            texture_windows=cfg.texture_windows,
+        )
         if len(self.data) == 0:
             raise RuntimeError(f"no {cfg.split!r} samples in {root}/manifest.jsonl yet")
         self.data.rng = self.rng
@@ -121,7 +128,13 @@ class Trainer:
     def _preview_batch(self, root: Path) -> dict[str, np.ndarray]:
         """Four fixed samples for the sample grids, held out if a held-out split exists."""
         try:
-            held = Shad3sDataset(root, self.cfg.eval_split, self.cfg.size, masks=self.masks)
+            held = Shad3sDataset(
+                root,
+                self.cfg.eval_split,
+                self.cfg.size,
+                masks=self.masks,
+                texture_windows=self.cfg.texture_windows,
+            )
         except Exception:  # noqa: BLE001 - any trouble: preview on training data instead
             held = None
         src = held if held is not None and len(held) else self.data
