@@ -1,6 +1,6 @@
 """Applet preview frames per second: gnomon render + Tk photo update, against a plain blit.
 
-    python benchmarks/bench_applet.py [--frames 300] [--size 256]
+    python benchmarks/bench_applet.py [--frames 300] [--size 256] [--repeat 3]
 
 Rows:
   blit           a precomputed 256² frame into the Tk photo (the floor: Tk's cost alone)
@@ -9,7 +9,8 @@ Rows:
   applet drag    the real applet window, dragged with generated mouse events: what the
                  user sees while dragging (each frame = one preview rendered and shown)
 
-Needs an X display: uses $DISPLAY, else starts a private Xvfb. The target is >= 20 fps.
+Needs an X display: uses $DISPLAY, else starts a private Xvfb. The target is >= 20 fps
+(judged on the median round; the best round is the least disturbed by other load).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import time
 import tkinter as tk
 from collections.abc import Iterator
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -128,6 +131,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--repeat", type=int, default=3, help="rounds; best and median shown")
     args = parser.parse_args()
     with display() as disp:
         root = tk.Tk()
@@ -135,24 +139,41 @@ def main() -> int:
         tk.Label(root, image=img).pack()
         root.update()
         render_gnomon(0.0, 45.0, size=args.size)  # warm the renderer's per-size cache
-        blit = bench_blit(root, img, args.frames, args.size)
-        render = bench_render(args.frames, args.size)
-        both = bench_render_blit(root, img, args.frames, args.size)
+        n = args.frames
+        runs: dict[str, list[float]] = {"blit": [], "render": [], "both": [], "drag": []}
+        # Rounds interleave the paths, so a busy machine slows them all alike.
+        for _ in range(args.repeat):
+            runs["blit"].append(bench_blit(root, img, n, args.size))
+            runs["render"].append(bench_render(n, args.size))
+            runs["both"].append(bench_render_blit(root, img, n, args.size))
         root.destroy()
-        drag_fps, shown, moves = bench_applet_drag(args.frames)
+        for _ in range(args.repeat):
+            drag_fps, shown, moves = bench_applet_drag(n)
+            runs["drag"].append(drag_fps)
 
-    rows = [
-        ("blit (baseline)", blit),
-        ("render", render),
-        ("render+blit", both),
-        (f"applet drag ({shown}/{moves} moves shown)", drag_fps),
-    ]
-    print(f"applet preview, {args.size}² gnomon, {args.frames} frames, display {disp}")
-    print(f"{'path':<38} {'fps':>9} {'ms/frame':>9} {'vs blit':>8} {'>=20 fps':>9}")
-    for name, fps in rows:
-        ok = "yes" if fps >= TARGET_FPS else "NO"
-        print(f"{name:<38} {fps:9.1f} {1000 / fps:9.2f} {fps / blit:8.3f} {ok:>9}")
-    return 0 if min(both, drag_fps) >= TARGET_FPS else 1
+    best = {k: max(v) for k, v in runs.items()}
+    median = {k: float(np.median(v)) for k, v in runs.items()}
+    names = {
+        "blit": "blit (baseline)",
+        "render": "render",
+        "both": "render+blit",
+        "drag": f"applet drag ({shown}/{moves} moves shown)",
+    }
+    print(
+        f"applet preview, {args.size}² gnomon, {n} frames x {args.repeat} rounds, "
+        f"display {disp}, {os.cpu_count()} CPUs"
+    )
+    print(
+        f"{'path':<38} {'best fps':>9} {'median':>9} {'ms/frame':>9} {'vs blit':>8} {'>=20 fps':>9}"
+    )
+    for key, name in names.items():
+        fps = best[key]
+        ok = "yes" if median[key] >= TARGET_FPS else "NO"
+        print(
+            f"{name:<38} {fps:9.1f} {median[key]:9.1f} {1000 / fps:9.2f} "
+            f"{fps / best['blit']:8.3f} {ok:>9}"
+        )
+    return 0 if min(median["both"], median["drag"]) >= TARGET_FPS else 1
 
 
 if __name__ == "__main__":

@@ -65,24 +65,33 @@ def start_daemon() -> tuple[subprocess.Popen, str]:
 def transport_table(endpoint: str, size: int, repeats: int) -> None:
     gray = Buffer("image", "uint8", (size, size, 1), bytes(range(256)) * (size * size // 256))
     rgba = Buffer("layer", "uint8", (size, size, 4), bytes(size * size * 4))
-    rows = {}
-    for kind in TRANSPORTS:
-        with Client(endpoint, transport=kind) as c:
-            c.connect()
-            c.call("echo", {}, [gray, rgba])  # warm-up
-            times = []
-            for _ in range(repeats * 3):
+    clients = {kind: Client(endpoint, transport=kind) for kind in TRANSPORTS}
+    times: dict[str, list[float]] = {kind: [] for kind in TRANSPORTS}
+    try:
+        for c in clients.values():
+            c.call("echo", {}, [gray, rgba])  # connect and warm up
+        for _ in range(repeats * 5):  # interleaved, so load on the machine hits both alike
+            for kind, c in clients.items():
                 t0 = time.perf_counter()
                 reply = c.call("echo", {}, [gray, rgba])
-                times.append(time.perf_counter() - t0)
+                times[kind].append(time.perf_counter() - t0)
                 assert reply.buffers["image"].data == gray.data
-            rows[kind] = statistics.median(times)
+    finally:
+        for c in clients.values():
+            c.close()
     mb = 2 * (gray.width * gray.height * 5) / 1e6
-    print(f"\n1) transport only: echo of a {size}² grey + RGBA pair ({mb:.1f} MB both ways)")
-    print(f"{'transport':<10} {'median ms':>10} {'MB/s':>8} {'ratio':>7}")
+    print(
+        f"\n1) transport only: echo of a {size}² grey + RGBA pair ({mb:.1f} MB both ways), "
+        f"{repeats * 5} interleaved round trips each"
+    )
+    print(f"{'transport':<10} {'median ms':>10} {'best ms':>8} {'MB/s':>8} {'ratio':>7}")
+    base = statistics.median(times["pyzmq"])
     for kind in TRANSPORTS:
-        ratio = rows[kind] / rows["pyzmq"]
-        print(f"{kind:<10} {rows[kind] * 1000:>10.1f} {mb / rows[kind]:>8.0f} {ratio:>6.2f}x")
+        med, best = statistics.median(times[kind]), min(times[kind])
+        print(
+            f"{kind:<10} {med * 1000:>10.1f} {best * 1000:>8.1f} {mb / med:>8.0f} "
+            f"{med / base:>6.2f}x"
+        )
 
 
 BATCH = r"""

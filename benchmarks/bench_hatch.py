@@ -113,7 +113,53 @@ def main(argv: list[str] | None = None) -> int:
     print(f"|{'-' * 12}|{'-' * 15}|-----------|")
     for (size, backend), ms in e2e.items():
         print(f"| {size:<10} | {backend:<13} | {ms:9.1f} |")
+    rss = daemon_peak_rss()
+    if rss is not None:
+        print(f"\ndaemon peak RSS after 3 hatch calls on a 1024² canvas: {rss:.0f} MB")
     return 0
+
+
+def daemon_peak_rss(side: int = 1024, calls: int = 3) -> float | None:
+    """Peak resident memory (MB) of a real `dhi serve` after `hatch` calls on a side² canvas."""
+    import os
+    import socket
+    import subprocess
+
+    from daemon.client import Client
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    endpoint = f"tcp://127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon.cli", "serve", "--bind", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if "listening on" in line:
+                break
+        canvas = np.full((side, side, 1), 255, np.uint8)
+        cv2.circle(canvas, (side // 2, side // 2), side // 4, 0, 3)
+        with Client(endpoint, timeout=120) as c:
+            for i in range(calls):
+                c.call(
+                    "hatch", {"azimuth": 45.0 * i, "elevation": 40.0}, buffers=[("image", canvas)]
+                )
+        status = Path(f"/proc/{proc.pid}/status").read_text()
+        kb = int(next(x for x in status.splitlines() if x.startswith("VmHWM")).split()[1])
+        return kb / 1024
+    except Exception as exc:  # noqa: BLE001 - report, do not fail the benchmark
+        print(f"(daemon RSS not measured: {exc})")
+        return None
+    finally:
+        proc.terminate()
+        proc.wait(15)
 
 
 def end_to_end(models: list[tuple[str, HatchModel]], repeats: int) -> dict:

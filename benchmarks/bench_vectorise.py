@@ -215,7 +215,9 @@ def quality_table(per_source: int, pens: tuple[float, ...]) -> list[str]:
     lines = [
         f"Held-out test split, 512², {per_source} drawings per source per pen width "
         f"({3 * per_source} per width); segmenter: "
-        + ("U-Net daemon/weights/seg.pt" if seg is not None else "none installed (classical masks)"),
+        + (
+            "U-Net daemon/weights/seg.pt" if seg is not None else "none installed (classical masks)"
+        ),
         "",
         "| pen | method | " + " | ".join(HEAD) + " | median ms |",
         "|---|---|" + "---|" * (len(HEAD) + 1),
@@ -229,7 +231,9 @@ def quality_table(per_source: int, pens: tuple[float, ...]) -> list[str]:
             vals = [float(np.mean([r[k] for r in rows])) for k in KEYS]
             ms_med = 1000 * float(np.median(times[(name, pen)]))
             lines.append(
-                f"| {pen:g} | {name} | " + " | ".join(f"{v:.3f}" for v in vals) + f" | {ms_med:.0f} |"
+                f"| {pen:g} | {name} | "
+                + " | ".join(f"{v:.3f}" for v in vals)
+                + f" | {ms_med:.0f} |"
             )
     return lines
 
@@ -289,12 +293,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pens", type=float, nargs="+", default=[2.0, 4.0, 8.0])
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_bench.md")
     parser.add_argument("--no-speed", action="store_true")
+    parser.add_argument(
+        "--full", action="store_true", help="also time naive inference at 500 vertices (minutes)"
+    )
     args = parser.parse_args(argv)
-    lines = ["# Vectoriser benchmark", "", "`python benchmarks/bench_vectorise.py "
-             f"--per-source {args.per_source}`", ""]
+    cmd = " ".join(["python benchmarks/bench_vectorise.py", *(argv or sys.argv[1:])])
+    lines = ["# Vectoriser benchmark", "", f"`{cmd}`", ""]
     lines += quality_table(args.per_source, tuple(args.pens))
     if not args.no_speed:
-        lines += speed_table()
+        lines += speed_table((50, 200, 500) if args.full else (50, 200))
     text = "\n".join(lines) + "\n"
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -189,6 +189,7 @@ class Client:
             self._config_keys = configured_keys()
         self._sock: zmq.Socket | None = None
         self._monitor: zmq.Socket | None = None
+        self._curve = False
         self._inbox: dict[str, deque[list[bytes]]] = defaultdict(deque)
         self._checked = False
 
@@ -214,43 +215,49 @@ class Client:
             sock.setsockopt(zmq.LINGER, 0)
             sock.setsockopt(zmq.IMMEDIATE, 1)  # don't queue for a peer that is not there
             keys = self._keys_for(self.endpoint)
+            self._curve = keys is not None
             if keys is not None:
                 security.secure_client_socket(sock, keys.server_public, keys.public, keys.secret)
-                self._monitor = sock.get_monitor_socket(HANDSHAKE_EVENTS)
+            # Handshake events tell "no daemon" from "a daemon that will not talk to us".
+            self._monitor = sock.get_monitor_socket(HANDSHAKE_EVENTS)
             sock.connect(self.endpoint)
             self._sock = sock
         return self._sock
 
     def _handshake_failure(self) -> str:
-        """Why a CURVE connection is not up, from the socket monitor ("" if unknown)."""
+        """Why the connection is not up, from the socket monitor ("" if unknown)."""
         if self._monitor is None:
             return ""
-        why = ""
+        auth_failed = other_failed = False
         while self._monitor.poll(0):
             event = recv_monitor_message(self._monitor)["event"]
-            if event == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
-                why = (
-                    f"the daemon at {self.endpoint} refused this client's key at the CURVE "
-                    "handshake: it is not authorised there. Send your public key (NAME.key) to "
-                    "the daemon's admin, who runs `dhi keys authorise NAME.key`."
-                )
-            elif (
-                event
-                in (
-                    zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL,
-                    zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL,
-                )
-                and not why
-            ):
-                why = (
-                    f"the CURVE handshake with {self.endpoint} failed: the server key this "
-                    "client uses is probably not that daemon's (get its current server.key)."
-                )
-        return why
+            auth_failed |= event == zmq.EVENT_HANDSHAKE_FAILED_AUTH
+            other_failed |= event in (
+                zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL,
+                zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL,
+            )
+        if auth_failed:
+            return (
+                f"the daemon at {self.endpoint} refused this client's key at the CURVE "
+                "handshake: it is not authorised there. Send your public key (NAME.key) to "
+                "the daemon's admin, who runs `dhi keys authorise NAME.key`."
+            )
+        if other_failed and not self._curve:
+            return (
+                f"the daemon at {self.endpoint} requires CURVE keys (a studio daemon): give "
+                "its server.key and your key pair (--server-key/--client-key, "
+                "DHI_SERVER_KEY/DHI_CLIENT_KEY, or client.toml; see docs/studio.md)."
+            )
+        if other_failed:
+            return (
+                f"the CURVE handshake with {self.endpoint} failed: the server key this "
+                "client uses is probably not that daemon's (get its current server.key)."
+            )
+        return ""
 
     def _unavailable(self, waited: float) -> DaemonUnavailable:
         why = self._handshake_failure()
-        if not why and self._monitor is not None:
+        if not why and self._curve:
             why = (
                 f"no DHI daemon answered at {self.endpoint} within {waited:g} s over CURVE: "
                 "either none runs there, the server key is not that daemon's, or this "

@@ -228,7 +228,11 @@ def sample_drawing(size: int = 320) -> bytes:
 
 
 def bundled_or_sample_drawing() -> bytes:
+    """The bundled contour sample (samples/contours/cube.png), else a drawn one."""
     root = Path(__file__).resolve().parent.parent
-    for p in sorted((root / "samples").glob("*.png")):
+    preferred = root / "samples" / "contours" / "cube.png"
+    if preferred.is_file():
+        return preferred.read_bytes()
+    for p in sorted((root / "samples").glob("**/*.png")):
         return p.read_bytes()
     return sample_drawing()

@@ -11,6 +11,7 @@ are adopted when the user is not in the middle of a change of their own.
 
 from __future__ import annotations
 
+import contextlib
 import random
 import threading
 import time
@@ -94,6 +95,7 @@ class AppletApp:
         self.preview_frames = 0
         self.preview_seconds = 0.0
         self._render = self._find_renderer()
+        self._after: dict[str, str] = {}  # pending after() ids, cancelled on close
 
         self._build()
         self.dial.set_light(self.azimuth, self.elevation)
@@ -101,7 +103,7 @@ class AppletApp:
         self._render_preview()
         self._load_bundled_textures()
         self.link.start()
-        self.root.after(POLL_MS, self._poll)
+        self._after["poll"] = self.root.after(POLL_MS, self._poll)
         self.dial.focus_set()
 
     # ---- layout -------------------------------------------------------------------------
@@ -319,7 +321,7 @@ class AppletApp:
         # Coalesce: however fast the mouse moves, at most one render waits for the idle loop.
         if not self._preview_pending:
             self._preview_pending = True
-            self.root.after_idle(self._render_preview)
+            self._after["preview"] = self.root.after_idle(self._render_preview)
 
     def _render_preview(self) -> None:
         self._preview_pending = False
@@ -394,8 +396,10 @@ class AppletApp:
             if snap["settings"] != self.settings():  # not merely our own Apply's echo
                 self._adopt(snap["settings"])
                 self.say("Settings were changed by another client (GIMP); the applet follows.")
-        if snap.get("warning"):
-            self.say(f"Daemon: {snap['warning']}", error=True)
+        warning = snap.get("warning", "")
+        if warning and warning != self._last_warning:  # once, not at every heartbeat
+            self.say(f"Daemon: {warning}", error=True)
+        self._last_warning = warning
         # Follow the contour GIMP last sent, when that is the chosen source.
         contours = snap.get("contours") or []
         if self.contour_mode == "daemon" and contours:
@@ -404,6 +408,7 @@ class AppletApp:
                 self.fetch_contour(quiet=True)
 
     _fetching = False
+    _last_warning = ""
 
     # ---- model variant ------------------------------------------------------------------
 
@@ -714,7 +719,7 @@ class AppletApp:
                     break
                 self._dispatch(ev)
         finally:
-            self.root.after(POLL_MS, self._poll)
+            self._after["poll"] = self.root.after(POLL_MS, self._poll)
 
     def _dispatch(self, ev: Any) -> None:
         if isinstance(ev, StateEvent):
@@ -772,6 +777,9 @@ class AppletApp:
 
     def close(self) -> None:
         self.link.stop()
+        for after_id in self._after.values():  # a callback left queued would outlive its Tk
+            with contextlib.suppress(tk.TclError):
+                self.root.after_cancel(after_id)
         self.root.destroy()
 
 

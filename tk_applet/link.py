@@ -15,7 +15,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from daemon.client import Client, DaemonUnavailable, DHIError, Reply
@@ -48,7 +48,6 @@ class DoneEvent:
     value: Any = None
     error: str | None = None  # a message for the user, when the task failed
     code: str | None = None  # the daemon's error code (bad_input, unknown_op, …)
-    context: dict[str, Any] = field(default_factory=dict)
 
 
 class TaskAborted(Exception):

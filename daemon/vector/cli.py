@@ -232,8 +232,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=int, default=256)
     p.add_argument(
         "--masks",
-        choices=("auto", "gt"),
+        choices=("auto", "gt", "dropout"),
         default="auto",
-        help="auto: the U-Net's masks if installed (else ground truth); gt: ground truth",
+        help="auto: the U-Net's masks if installed, else dropout; dropout: ground truth with "
+        "simulated segmenter misses; gt: clean ground truth",
     )
     p.set_defaults(func=cmd_vector_figure)

@@ -185,8 +185,8 @@ def _longest_gap(s: _Samples, support: np.ndarray, n_w: int, lengths: np.ndarray
     # Index of the last "on" slice (or the slice before a pair's first) up to each slice.
     anchor = np.where(~off, pos, np.where(first, pos - 1, -(1 << 40)))
     run = np.where(off, pos - np.maximum.accumulate(anchor), 0)
-    longest = np.zeros(len(lengths), np.int64)
-    np.maximum.at(longest, owner, run)
+    # Every pair has at least two slices and owners are contiguous, so reduceat is exact.
+    longest = np.maximum.reduceat(run, np.flatnonzero(first))
     n_along = np.maximum(1, s.count // n_w)
     return longest * lengths / n_along
 

@@ -240,7 +240,9 @@ def vectorise_masks(
     say(0.3, "vertices")
     # The label convention (training.lines.labels): vertex discs of radius pen/2 + 2.
     verts = find_vertices(p_vertex, prm.vertex_threshold, expected_radius=pen / 2 + 2)
-    chain = chain_vertices(p_edge, verts, prm.curve_tolerance, prm.edge_threshold, pen_width=pen, ink=ink)
+    chain = chain_vertices(
+        p_edge, verts, prm.curve_tolerance, prm.edge_threshold, pen_width=pen, ink=ink
+    )
     points = np.concatenate([verts.points, chain.points]).astype(np.float32)
     radii = np.concatenate([island_radii(verts), np.zeros(len(chain.points))])
     timings["vertices"] = time.perf_counter() - t0

@@ -96,7 +96,6 @@ def overlay_image(
     base = (255 - (255 - gray.astype(np.float32)) * 0.35).astype(np.uint8)
     img = cv2.cvtColor(cv2.resize(base, None, fx=scale, fy=scale), cv2.COLOR_GRAY2RGB)
     shift = 4
-    k = scale * (1 << shift)
 
     def px(p: np.ndarray) -> tuple[int, int]:
         # Pixel centre (x, y) maps to ((x + 0.5) * scale - 0.5) in the upscaled image.
@@ -105,7 +104,6 @@ def overlay_image(
             int(round(((p[1] + 0.5) * scale - 0.5) * (1 << shift))),
         )
 
-    del k
     for a, b in edges:
         cv2.line(img, px(vertices[a]), px(vertices[b]), (220, 30, 30), 2, cv2.LINE_AA, shift)
     degree = (
@@ -134,7 +132,9 @@ def feedback_figure(path: Path, count: int = 6, size: int = 256, masks: str = "a
     """Rows: input, naive (i = 0), i = 5, i = 10 reconstructions of held-out drawings.
 
     Masks come from the U-Net when its weights are installed (``masks="auto"``), else from
-    the ground truth; the figure's title says which. Returns (path, which masks).
+    the ground truth with simulated segmenter misses (discs where the edge response drops
+    to 0.2), or from the clean ground truth (``masks="gt"``); the title says which.
+    Returns (path, which masks).
     """
     import matplotlib
 
@@ -151,11 +151,19 @@ def feedback_figure(path: Path, count: int = 6, size: int = 256, masks: str = "a
     from training.lines.sample import SOURCES, make_sample
 
     seg = default_segmenter() if masks == "auto" else None
-    used = "U-Net (seg)" if seg is not None else "ground truth"
+    if seg is not None:
+        used = "U-Net (seg)"
+    elif masks == "gt":
+        used = "ground truth"
+    else:
+        used = "ground truth with simulated edge dropout"
+    rng = np.random.default_rng(0)
     fig, axes = plt.subplots(4, count, figsize=(1.7 * count, 7.0), squeeze=False)
     for c in range(count):
         s = make_sample(SOURCES[c % 3], "test", c // 3, size=size, pen_width=size / 96)
         probs = seg.predict(s.image) if seg is not None else masks_from_labels(s.labels)
+        if seg is None and masks != "gt":
+            probs = _drop_edges(probs, rng)
         g = vectorise_masks(s.image, probs, VectorParams(i_max=10))
         rows = [s.image]
         for i in (0, 5, 10):
@@ -177,3 +185,17 @@ def feedback_figure(path: Path, count: int = 6, size: int = 256, masks: str = "a
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path, used
+
+
+def _drop_edges(probs: np.ndarray, rng: np.random.Generator, spots: int = 12) -> np.ndarray:
+    """Simulated segmenter misses: the edge response falls to 0.2 in a few discs on the ink."""
+    out = probs.copy()
+    rows, cols = np.nonzero(out[1] > 0.5)
+    if len(rows) == 0:
+        return out
+    hole = np.zeros(out.shape[1:], np.uint8)
+    for k in rng.choice(len(rows), size=min(spots, len(rows)), replace=False):
+        cv2.circle(hole, (int(cols[k]), int(rows[k])), 7, 1, -1)
+    weak = (hole > 0) & (out[1] > 0.5)
+    out[1][weak], out[0][weak] = 0.2, 0.8
+    return out

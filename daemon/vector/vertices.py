@@ -133,7 +133,10 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
         lab = node_lab[r, c]
         cnt = np.bincount(lab, minlength=n_nodes + 1)[1:]
         nodes = np.stack(
-            [np.bincount(lab, c, n_nodes + 1)[1:] / cnt, np.bincount(lab, r, n_nodes + 1)[1:] / cnt],
+            [
+                np.bincount(lab, c, n_nodes + 1)[1:] / cnt,
+                np.bincount(lab, r, n_nodes + 1)[1:] / cnt,
+            ],
             axis=1,
         ).astype(np.float32)
     else:
@@ -279,7 +282,10 @@ def chain_vertices(
         runs = np.split(np.arange(len(arc.path)), np.flatnonzero(np.diff(touch.astype(int))) + 1)
         runs = [r for r in runs if not touch[r[0]]]
         for k, r in enumerate(runs):
-            nodes_k = (arc.nodes[0] if k == 0 else None, arc.nodes[1] if k == len(runs) - 1 else None)
+            nodes_k = (
+                arc.nodes[0] if k == 0 else None,
+                arc.nodes[1] if k == len(runs) - 1 else None,
+            )
             pieces.append(_Arc(arc.path[r], False, nodes_k))
     for arc in pieces:
         path, closed = arc.path, arc.closed

@@ -279,6 +279,17 @@ def region_of(image: Gimp.Image, layer: Gimp.Layer) -> pixels.Region:
     return region
 
 
+def babl_encoding(drawable: Gimp.Drawable) -> str:
+    """The drawable's own pixel format, e.g. "R'G'B'A u8" or "RGB u16" ("" if unknown)."""
+    try:
+        gi.require_version("Babl", "0.1")
+        from gi.repository import Babl
+
+        return str(Babl.format_get_encoding(drawable.get_format()) or "")
+    except (ImportError, ValueError, AttributeError, TypeError):
+        return ""
+
+
 def selection_mask(image: Gimp.Image, region: pixels.Region) -> bytes | None:
     """Coverage (0..255) of the selection over the region, or None without a selection."""
     if Gimp.Selection.is_empty(image):
@@ -311,17 +322,30 @@ def read_drawing(
         pixels.check_size(region.width, region.height, limit)
     except pixels.SizeError as exc:
         raise UserError(str(exc), calling=True) from None
-    fmt, channels = (pixels.FORMAT_GRAY_ALPHA, 2) if layer.is_gray() else (pixels.FORMAT_RGBA, 4)
+    encoding = babl_encoding(layer)
+    fmt, kind = pixels.gimp_read_plan(encoding, layer.is_gray())
     t0 = time.perf_counter()
     rect = Gegl.Rectangle.new(region.x, region.y, region.width, region.height)
     raw = bytes(layer.get_buffer().get(rect, 1.0, fmt, Gegl.AbyssPolicy.NONE))
     mask = selection_mask(image, region)
     t1 = time.perf_counter()
+    if kind == "u16":
+        raw, channels = pixels.u16_to_u8(raw, encoding)
+    elif kind == "u8":
+        channels = pixels.NATIVE_U8[encoding]
+    else:
+        channels = 2 if fmt == pixels.FORMAT_GRAY_ALPHA else 4
+    has_alpha = channels in (2, 4)
     if mask is not None:
-        raw = pixels.apply_mask(raw, channels, mask)
-    on_white = pixels.composite_on_white(raw, channels)
+        if has_alpha:
+            raw = pixels.apply_mask(raw, channels, mask)
+        else:  # the selection's coverage becomes the alpha to composite with
+            raw = pixels.interleave([*pixels.deinterleave(raw, channels), mask])
+            channels, has_alpha = channels + 1, True
+    on_white = pixels.composite_on_white(raw, channels) if has_alpha else raw
     t2 = time.perf_counter()
-    buf = Buffer("image", "uint8", (region.height, region.width, channels - 1), on_white)
+    colours = channels - 1 if has_alpha else channels
+    buf = Buffer("image", "uint8", (region.height, region.width, colours), on_white)
     return region, buf, mask, {"gegl_read": t1 - t0, "convert_in": t2 - t1}
 
 
@@ -348,6 +372,8 @@ def add_layer(
     parent = above.get_parent()
     image.insert_layer(layer, parent, image.get_item_position(above))
     layer.set_offsets(region.image_x, region.image_y)
+    if fmt == pixels.FORMAT_RGBA:  # write in the layer's own format where that is cheaper
+        fmt, data = pixels.gimp_write_plan(babl_encoding(layer), data)
     buf = layer.get_buffer()
     buf.set(Gegl.Rectangle.new(0, 0, region.width, region.height), fmt, data)
     buf.flush()  # the bindings need it, or the pixels may never reach GIMP
@@ -498,11 +524,7 @@ def run_hatch(procedure, run_mode, image, drawables, config, _data):
         name = pixels.hatch_layer_name(az, el, texture, variant, seed)
         image.undo_group_start()
         try:
-            data, fmt = ink, pixels.FORMAT_RGBA
-            if image.get_base_type() == Gimp.ImageBaseType.GRAY:
-                ya = pixels.neutral_rgba_to_gray_alpha(ink)
-                data, fmt = (ya, pixels.FORMAT_GRAY_ALPHA) if ya is not None else (data, fmt)
-            new = add_layer(image, layer, name, region, data, fmt)
+            new = add_layer(image, layer, name, region, ink, pixels.FORMAT_RGBA)
             image.set_selected_layers([new])
         finally:
             image.undo_group_end()

@@ -280,3 +280,101 @@ def neutral_rgba_to_gray_alpha(rgba: bytes) -> bytes | None:
     if r != g or g != b:
         return None
     return interleave([r, a])
+
+
+# ---- native layer formats: skip babl's slow first-time conversions ---------------------------
+#
+# babl plans each new format pair on first use, which costs 0.2-1 s in every plug-in
+# process (GIMP starts a fresh one per run). Reading a layer in its own format is a
+# plain copy; 8- and 16-bit layers are then converted here with lookup tables.
+
+NATIVE_U8 = {"Y' u8": 1, "Y'A u8": 2, "R'G'B' u8": 3, "R'G'B'A u8": 4}
+NATIVE_U16 = {
+    f"{name} u16": (len(name.replace("'", "")), "'" not in name)
+    for name in ("Y", "Y'", "YA", "Y'A", "RGB", "R'G'B'", "RGBA", "R'G'B'A")
+}  # encoding -> (channels, colour is linear light)
+
+
+def srgb_encode(linear: float) -> float:
+    """The sRGB transfer curve (IEC 61966-2-1), linear light -> perceptual, both in [0, 1]."""
+    if linear <= 0.0031308:
+        return 12.92 * linear
+    return 1.055 * linear ** (1 / 2.4) - 0.055
+
+
+def srgb_decode(encoded: float) -> float:
+    if encoded <= 0.04045:
+        return encoded / 12.92
+    return ((encoded + 0.055) / 1.055) ** 2.4
+
+
+@cache
+def _lut_u16_to_u8(linear: bool) -> bytes:
+    if linear:
+        return bytes(round(255 * srgb_encode(v / 65535)) for v in range(65536))
+    return bytes((v + 128) // 257 for v in range(65536))
+
+
+@cache
+def _lut_u8_to_u16(linear: bool) -> array:
+    if linear:
+        return array("H", (round(65535 * srgb_decode(v / 255)) for v in range(256)))
+    return array("H", (257 * v for v in range(256)))
+
+
+def u16_to_u8(data: bytes, encoding: str) -> tuple[bytes, int]:
+    """A native u16 buffer ("RGB u16", "Y'A u16", ...) -> (perceptual u8 bytes, channels)."""
+    channels, linear = NATIVE_U16[encoding]
+    has_alpha = "A" in encoding.split()[0]
+    words = array("H")
+    words.frombytes(data)
+    planes = []
+    for c in range(channels):
+        alpha = has_alpha and c == channels - 1  # alpha is coverage: never an sRGB curve
+        lut = _lut_u16_to_u8(linear and not alpha)
+        planes.append(bytes(map(lut.__getitem__, words[c::channels])))
+    return interleave(planes), channels
+
+
+def u8_to_u16(data: bytes, encoding: str) -> bytes:
+    """Perceptual u8 bytes -> the native u16 `encoding` with the same channels."""
+    channels, linear = NATIVE_U16[encoding]
+    has_alpha = "A" in encoding.split()[0]
+    n = len(data) // channels
+    out = array("H", bytes(2 * n * channels))
+    for c in range(channels):
+        alpha = has_alpha and c == channels - 1
+        lut = _lut_u8_to_u16(linear and not alpha)
+        out[c::channels] = array("H", map(lut.__getitem__, data[c::channels]))
+    return out.tobytes()
+
+
+def gimp_read_plan(encoding: str, gray: bool) -> tuple[str, str]:
+    """How to read a layer whose babl encoding is `encoding`: (format to ask GEGL, kind).
+
+    kind "u8": the bytes are ready; "u16": convert with u16_to_u8; "babl": GEGL converts
+    (float and half layers; slow on first use in each process).
+    """
+    if encoding in NATIVE_U8:
+        return encoding, "u8"
+    if encoding in NATIVE_U16:
+        return encoding, "u16"
+    return (FORMAT_GRAY_ALPHA if gray else FORMAT_RGBA), "babl"
+
+
+def gimp_write_plan(encoding: str, rgba: bytes) -> tuple[str, bytes]:
+    """Our R'G'B'A u8 result -> (format, bytes) cheapest to write into a layer of `encoding`."""
+    if encoding == "R'G'B'A u8":
+        return encoding, rgba
+    if encoding == "Y'A u8":
+        ya = neutral_rgba_to_gray_alpha(rgba)
+        if ya is not None:
+            return encoding, ya
+    if encoding in NATIVE_U16:
+        channels, _ = NATIVE_U16[encoding]
+        if channels == 4:
+            return encoding, u8_to_u16(rgba, encoding)
+        ya = neutral_rgba_to_gray_alpha(rgba)
+        if channels == 2 and ya is not None:
+            return encoding, u8_to_u16(ya, encoding)
+    return FORMAT_RGBA, rgba

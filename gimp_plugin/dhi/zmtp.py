@@ -133,6 +133,8 @@ class ZmtpDealer:
             sock.connect(addr)
             if family != getattr(socket, "AF_UNIX", None):
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with contextlib.suppress(OSError):  # fewer wake-ups for multi-MB images
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
             self._sock = sock
             self._send_lock = threading.Lock()
             self._handshake(timeout)
@@ -149,19 +151,22 @@ class ZmtpDealer:
 
     # ---- handshake ----------------------------------------------------------------------
 
-    def _recv_exact(self, n: int) -> bytes:
-        buf = bytearray()
-        while len(buf) < n:
+    def _recv_exact(self, n: int) -> bytes | bytearray:
+        """Exactly n bytes, received straight into one buffer (no re-copying of big frames)."""
+        buf = bytearray(n)
+        view = memoryview(buf)
+        got = 0
+        while got < n:
             try:
-                chunk = self._sock.recv(min(n - len(buf), 1 << 20))
+                k = self._sock.recv_into(view[got:], n - got)
             except TimeoutError:
                 raise ConnectionLost(f"{self.endpoint} stopped answering mid-message") from None
             except OSError as exc:
                 raise ConnectionLost(f"connection to {self.endpoint} broke: {exc}") from None
-            if not chunk:
+            if k == 0:
                 raise ConnectionLost(f"{self.endpoint} closed the connection")
-            buf += chunk
-        return bytes(buf)
+            got += k
+        return buf
 
     def _handshake(self, timeout: float) -> None:
         self._sock.sendall(greeting())
@@ -195,7 +200,7 @@ class ZmtpDealer:
 
     # ---- framing ------------------------------------------------------------------------
 
-    def _read_frame(self) -> tuple[int, bytes]:
+    def _read_frame(self) -> tuple[int, bytes | bytearray]:
         head = self._recv_exact(2)
         flags = head[0]
         if flags & 0xF8:
@@ -209,7 +214,8 @@ class ZmtpDealer:
         return flags, self._recv_exact(size) if size else b""
 
     @staticmethod
-    def _split_command(body: bytes) -> tuple[bytes, bytes]:
+    def _split_command(body: bytes | bytearray) -> tuple[bytes, bytes]:
+        body = bytes(body)  # commands are tiny; bytes keep them hashable
         if not body or len(body) < 1 + body[0]:
             raise ConnectionLost("malformed command frame from the peer")
         n = body[0]

@@ -256,6 +256,14 @@ def main():
                 inside,
                 f"x {min(xs):.1f}..{max(xs):.1f} y {min(ys):.1f}..{max(ys):.1f}",
             )
+            # 32-bit float linear RGB goes through babl; same drawing, same strokes
+            flt = image.duplicate()
+            flt.convert_precision(Gimp.Precision.FLOAT_LINEAR)
+            fl = [x for x in flt.get_layers() if x.get_name() == layer.get_name()][0]
+            st, fvals, msg = run("dhi-vectorise", flt, [fl])
+            ok = st == Gimp.PDBStatusType.SUCCESS and fvals[1] == n
+            check("vectorise on a 32-bit float layer", ok, msg or f"{fvals[1]} vs {n} strokes")
+            flt.delete()
             layers_before = len(image.get_layers())
             st, vals, msg = run(
                 "dhi-vectorise", image, [layer], one_path=False, reconstruction=True, masks=True

@@ -158,3 +158,36 @@ def test_reorder_float_channels_moves_whole_items():
     )
     with pytest.raises(ValueError, match="does not exist"):
         pixels.reorder_channels(data, 3, [3], itemsize=4)
+
+
+@pytest.mark.parametrize("encoding", ["RGB u16", "R'G'B'A u16", "Y u16", "Y'A u16"])
+def test_u16_round_trips_through_u8(encoding):
+    channels, linear = pixels.NATIVE_U16[encoding]
+    u8 = bytes(range(256)) * channels
+    back, got_channels = pixels.u16_to_u8(pixels.u8_to_u16(u8, encoding), encoding)
+    assert got_channels == channels and back == u8
+
+
+def test_u16_linear_uses_the_srgb_curve_but_alpha_does_not():
+    import struct
+
+    # linear mid-grey 0.5 is perceptual 188/255; alpha 0.5 stays 128
+    data = struct.pack("=HH", 32768, 32768)
+    out, _ = pixels.u16_to_u8(data, "YA u16")
+    assert out == bytes([188, 128])
+    out, _ = pixels.u16_to_u8(data, "Y'A u16")
+    assert out == bytes([128, 128])
+    assert abs(pixels.srgb_decode(pixels.srgb_encode(0.25)) - 0.25) < 1e-12
+
+
+def test_read_and_write_plans():
+    assert pixels.gimp_read_plan("R'G'B' u8", False) == ("R'G'B' u8", "u8")
+    assert pixels.gimp_read_plan("RGBA u16", False) == ("RGBA u16", "u16")
+    assert pixels.gimp_read_plan("RGBA float", False) == (pixels.FORMAT_RGBA, "babl")
+    assert pixels.gimp_read_plan("", True) == (pixels.FORMAT_GRAY_ALPHA, "babl")
+    ink = bytes([0, 0, 0, 200])
+    assert pixels.gimp_write_plan("R'G'B'A u8", ink) == ("R'G'B'A u8", ink)
+    assert pixels.gimp_write_plan("Y'A u8", ink) == ("Y'A u8", bytes([0, 200]))
+    fmt, data = pixels.gimp_write_plan("RGBA u16", ink)
+    assert fmt == "RGBA u16" and len(data) == 8
+    assert pixels.gimp_write_plan("RGBA float", ink) == (pixels.FORMAT_RGBA, ink)

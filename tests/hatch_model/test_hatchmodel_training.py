@@ -61,7 +61,7 @@ def test_hatchmodel_dataset_reads_the_format() -> None:
 
 
 @pytest.mark.slow  # real training steps
-@pytest.mark.parametrize("variant", ["dm", "sp"])
+@pytest.mark.parametrize("variant", ["dm", "sp", "se"])
 def test_hatchmodel_real_training_steps_lower_the_loss(tmp_path: Path, variant: str) -> None:
     torch.manual_seed(0)
     cfg = tiny_config(model={**TINY, "variant": variant}, lr=1e-3)

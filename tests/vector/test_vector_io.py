@@ -13,8 +13,13 @@ from vector_helpers import draw
 from daemon.ops import Job
 from daemon.protocol import BadInput, TooLarge
 from daemon.vector.cli import register
-from daemon.vector.graph import VectoriseError, VectorParams, masks_from_labels, vectorise
-from daemon.vector.graph import vectorise_masks
+from daemon.vector.graph import (
+    VectoriseError,
+    VectorParams,
+    masks_from_labels,
+    vectorise,
+    vectorise_masks,
+)
 from daemon.vector.ops import vectorise_op
 
 T_SHAPE = [[(20.0, 30.0), (100.0, 30.0)], [(60.0, 30.0), (60.0, 100.0)]]
@@ -57,8 +62,17 @@ def test_vector_cli_writes_every_output(tmp_path: Path, t_image: np.ndarray):
     Image.fromarray(t_image).save(src)
     out = {k: tmp_path / f"o.{k}" for k in ("json", "svg")}
     rc = run_cli(
-        "vectorise", str(src), "--json", str(out["json"]), "--svg", str(out["svg"]),
-        "--bezier", "--masks", str(tmp_path / "m.png"), "--overlay", str(tmp_path / "ov.png"),
+        "vectorise",
+        str(src),
+        "--json",
+        str(out["json"]),
+        "--svg",
+        str(out["svg"]),
+        "--bezier",
+        "--masks",
+        str(tmp_path / "m.png"),
+        "--overlay",
+        str(tmp_path / "ov.png"),
     )
     assert rc == 0
     doc = json.loads(out["json"].read_text())
@@ -158,7 +172,7 @@ def test_vector_op_in_process(t_image: np.ndarray):
     assert res.result["info"]["segmenter"] in ("seg", "classical")
     assert "segmenting" in stages and "vertices" in stages and "strokes" in stages
     assert any(s.startswith("edges ") and s.endswith("/4") for s in stages)
-    (name, masks), = res.buffers
+    ((name, masks),) = res.buffers
     assert name == "masks" and masks.shape == (128, 128, 3) and masks.dtype == np.float32
 
 
@@ -178,7 +192,9 @@ def test_vector_op_through_the_daemon(daemon, t_image: np.ndarray):
     with Client(daemon.endpoint, timeout=60) as client:
         stages: list[str] = []
         reply = client.call(
-            "vectorise", {"i_max": 3}, buffers=[("image", t_image[:, :, None])],
+            "vectorise",
+            {"i_max": 3},
+            buffers=[("image", t_image[:, :, None])],
             on_progress=lambda p: stages.append(p.stage),
         )
         assert len(reply.result["edges"]) >= 3

@@ -8,8 +8,13 @@ from vector_helpers import draw
 
 from daemon.plot.strokes import graph_to_strokes
 from daemon.vector.edges import EdgeParams, all_pairs, edge_response, infer_edges
-from daemon.vector.graph import VectorParams, binarise, estimate_pen_width, masks_from_labels
-from daemon.vector.graph import vectorise_masks
+from daemon.vector.graph import (
+    VectorParams,
+    binarise,
+    estimate_pen_width,
+    masks_from_labels,
+    vectorise_masks,
+)
 from daemon.vector.vertices import find_vertices, island_radii
 
 
@@ -58,8 +63,14 @@ def test_vector_eta_on_a_known_rectangle():
     assert eta[1] == pytest.approx(0.0)
     assert eta[2] == pytest.approx(1.0)
     # Half of the segment 2 -> 1 lies on paper: η is the covered share of its rectangle.
-    e, g = edge_response(edge, none, np.array([[30.0, 32.0], [70.0, 32.0]]), np.zeros(2),
-                         np.array([[0, 1]]), beta=1.8)
+    e, g = edge_response(
+        edge,
+        none,
+        np.array([[30.0, 32.0], [70.0, 32.0]]),
+        np.zeros(2),
+        np.array([[0, 1]]),
+        beta=1.8,
+    )
     assert e[0] == pytest.approx(0.5, abs=0.03)
     assert gap[0] == 0.0 and gap[1] > 30
 

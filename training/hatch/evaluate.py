@@ -17,6 +17,7 @@ import argparse
 import json
 import logging
 import statistics
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -359,10 +360,29 @@ def run_eval(ns: argparse.Namespace) -> int:
     if ns.update_card:
         from training.hatch.export import update_card_metrics
 
+        keys = ("psnr_db", "ssim", "cpu_ms_256", "light_consistency")
         for r in results:
             if not r.source.endswith(".pt") and ":" not in r.source:
                 m = {k: v for k, v in r.metrics.items()}
                 m["eval_split"] = ns.split
+                m["eval_command"] = "dhi " + " ".join(sys.argv[1:])
+                m["compared_with"] = {
+                    o.label: {
+                        "source": o.source,
+                        **{
+                            k: o.metrics[k]
+                            for k in keys
+                            if k in o.metrics and k != "light_consistency"
+                        },
+                        "light_consistency": {
+                            k: v
+                            for k, v in o.metrics.get("light_consistency", {}).items()
+                            if k.startswith("mean")
+                        },
+                    }
+                    for o in results
+                    if o is not r
+                }
                 update_card_metrics(r.source, m)
                 print(f"updated the model card of {r.source}")
     return 0
