@@ -140,7 +140,14 @@ def results(session: GimpSession, out: Path, hatch: bool) -> list[Path]:
     return written
 
 
-def dialog(session: GimpSession, out: Path, proc_name: str, title: str, name: str) -> Path | None:
+def dialog(
+    session: GimpSession,
+    out: Path,
+    proc_name: str,
+    title: str,
+    name: str,
+    env: dict[str, str] | None = None,
+) -> Path | None:
     """GIMP's GUI on a private Xvfb display; grab the dialog once it is mapped."""
     from PIL import ImageGrab
 
@@ -158,7 +165,9 @@ def dialog(session: GimpSession, out: Path, proc_name: str, title: str, name: st
     gimp = None
     try:
         time.sleep(1.0)
-        gimp = session.spawn(DIALOG, display, env={"DHI_SHOT_PROC": proc_name}, log=log)
+        gimp = session.spawn(
+            DIALOG, display, env={"DHI_SHOT_PROC": proc_name, **(env or {})}, log=log
+        )
         env = {**os.environ, "DISPLAY": display}
         found = subprocess.run(
             ["xdotool", "search", "--sync", "--name", f"^{title}$"],
@@ -194,6 +203,32 @@ def dialog(session: GimpSession, out: Path, proc_name: str, title: str, name: st
         log.close()
 
 
+def daemon_down(session: GimpSession, out: Path) -> Path | None:
+    """The offer to start a configured install's daemon when none answers."""
+    import json
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        dead = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    config_path = session.workdir / "profile" / "plug-ins" / "dhi" / "dhi-config.json"
+    config = json.loads(config_path.read_text())
+    saved = dict(config)
+    # An install as GIMP would see it: a `dhi` command inside the (chroot's) file system.
+    fake_install = session.workdir / "DHI" / ".venv" / "bin"
+    fake_install.mkdir(parents=True, exist_ok=True)
+    (fake_install / "dhi").write_text("#!/bin/sh\nexit 1\n")
+    (fake_install / "dhi").chmod(0o755)
+    config.update(endpoint=dead, dhi_executable=f"{session.inner}/DHI/.venv/bin/dhi")
+    config_path.write_text(json.dumps(config))
+    try:
+        return dialog(
+            session, out, "dhi-hatch", "DHI", "gimp_daemon_down.png", {"DHI_ENDPOINT": ""}
+        )
+    finally:
+        config_path.write_text(json.dumps(saved))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "img")
@@ -222,6 +257,9 @@ def main() -> int:
                     shot = dialog(session, args.out, proc_name, title, name)
                     if shot is not None:
                         written.append(shot)
+                shot = daemon_down(session, args.out)
+                if shot is not None:
+                    written.append(shot)
     finally:
         daemon.terminate()
         daemon.wait(20)

@@ -47,6 +47,10 @@ class HatchNetConfig:
     dropout: float = 0.2  # the seed code's p (pix2pix used 0.5)
     n_dropout: int = 3  # innermost decoder levels that carry dropout noise
     ndf: int = 32  # PatchGAN width
+    # "tam": the sketch generator ends in the tonal-art-map head (per-pixel tone
+    # probabilities composited with the input textures, Eq. 4.1); "direct": a tanh image,
+    # as in pix2pix and the seed code
+    head: str = "direct"
     d_layers: int = 3  # 3 strided layers = the 70x70 PatchGAN
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -63,6 +67,8 @@ class HatchNetConfig:
             )
         if not 2 <= cfg.depth <= 9:
             raise ValueError(f"U-Net depth must be in [2, 9], got {cfg.depth}")
+        if cfg.head not in ("tam", "direct"):
+            raise ValueError(f'head must be "tam" or "direct", got {cfg.head!r}')
         if cfg.ngf < 4:
             raise ValueError(f"U-Net width ngf must be >= 4, got {cfg.ngf}")
         return cfg
@@ -174,7 +180,13 @@ class UpBlock(nn.Module):
     """
 
     def __init__(
-        self, cin: int, cout: int, outermost: bool = False, dropout: float = 0.0, se: bool = False
+        self,
+        cin: int,
+        cout: int,
+        outermost: bool = False,
+        dropout: float = 0.0,
+        se: bool = False,
+        tanh: bool = True,
     ) -> None:
         super().__init__()
         self.act = nn.ReLU(inplace=False)
@@ -182,7 +194,7 @@ class UpBlock(nn.Module):
         self.norm: nn.Module = nn.Identity() if outermost else nn.BatchNorm2d(cout)
         self.se: nn.Module = SqueezeExcite(cout) if se else nn.Identity()
         self.noise: nn.Module = NoiseDropout(dropout) if dropout > 0 else nn.Identity()
-        self.out: nn.Module = nn.Tanh() if outermost else nn.Identity()
+        self.out: nn.Module = nn.Tanh() if outermost and tanh else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.out(self.noise(self.se(self.norm(self.conv(self.act(x))))))
@@ -204,6 +216,7 @@ class UNetGenerator(nn.Module):
         dropout: float = 0.2,
         n_dropout: int = 3,
         se: bool = False,
+        tanh: bool = True,
     ) -> None:
         super().__init__()
         widths = [ngf * min(2**i, max_mult) for i in range(depth)]  # encoder output widths
@@ -227,6 +240,7 @@ class UNetGenerator(nn.Module):
                     outermost=outermost,
                     dropout=dropout if 0 < j <= n_dropout and not outermost else 0.0,
                     se=se and not (innermost or outermost),
+                    tanh=tanh,
                 )
             )
 
@@ -280,10 +294,34 @@ def init_weights(module: nn.Module, gain: float = 0.02) -> None:
 # ---- assemblies ---------------------------------------------------------------------------
 
 
-def _unet(cfg: HatchNetConfig, cin: int, cout: int, se: bool) -> UNetGenerator:
+def _unet(cfg: HatchNetConfig, cin: int, cout: int, se: bool, tanh: bool = True) -> UNetGenerator:
     return UNetGenerator(
-        cin, cout, cfg.ngf, cfg.depth, cfg.max_mult, cfg.dropout, cfg.n_dropout, se=se
+        cin, cout, cfg.ngf, cfg.depth, cfg.max_mult, cfg.dropout, cfg.n_dropout, se=se, tanh=tanh
     )
+
+
+N_TONES = 6  # the six-tone cel shading of §4.4: paper, the four textured tones, ink
+
+
+class TonalArtMapHead(nn.Module):
+    """Renders a sketch from per-pixel tone logits, as the TAM shader of Eq. 4.1 does.
+
+    Tone 0 is paper, tones 1..4 show the input textures nested (tone k carries every stroke
+    of tones 1..k: a running minimum of the grey textures), tone 5 is ink. The sketch is
+    the tone-probability-weighted mix, with the contour multiplied on top (how the SHAD3S
+    sketches draw their lines). The network so predicts *where each tone goes* (smooth,
+    light-dependent) and the strokes come from the textures it is given.
+    """
+
+    def forward(self, logits: torch.Tensor, cnt: torch.Tensor, tex: torch.Tensor) -> torch.Tensor:
+        p = torch.softmax(logits, dim=1)
+        t = (tex + 1.0) * 0.5  # [0, 1], white paper = 1
+        nested = [t[:, 0:1]]
+        for k in range(1, t.shape[1]):
+            nested.append(torch.minimum(nested[-1], t[:, k : k + 1]))
+        tones = torch.cat([torch.ones_like(nested[0]), *nested, torch.zeros_like(nested[0])], 1)
+        tam = (p * tones).sum(dim=1, keepdim=True)
+        return (tam * (cnt + 1.0) * 0.5) * 2.0 - 1.0
 
 
 class DirectGenerator(nn.Module):
@@ -293,10 +331,13 @@ class DirectGenerator(nn.Module):
 
     def __init__(self, cfg: HatchNetConfig) -> None:
         super().__init__()
-        self.g = _unet(cfg, 6, 1, se=False)
+        tam = cfg.head == "tam"
+        self.g = _unet(cfg, 6, N_TONES if tam else 1, se=False, tanh=not tam)
+        self.head: nn.Module | None = TonalArtMapHead() if tam else None
 
     def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
-        return {"sketch": self.g(torch.cat([cnt, ill, tex], dim=1))}
+        y = self.g(torch.cat([cnt, ill, tex], dim=1))
+        return {"sketch": y if self.head is None else self.head(y, cnt, tex)}
 
 
 class SplitGenerator(nn.Module):
@@ -307,12 +348,15 @@ class SplitGenerator(nn.Module):
     def __init__(self, cfg: HatchNetConfig) -> None:
         super().__init__()
         se = cfg.variant == "se"
+        tam = cfg.head == "tam"
         self.g1 = _unet(cfg, 2, len(MASKS), se=se)
-        self.g2 = _unet(cfg, len(MASKS) + len(TONES), 1, se=se)
+        self.g2 = _unet(cfg, len(MASKS) + len(TONES), N_TONES if tam else 1, se=se, tanh=not tam)
+        self.head: nn.Module | None = TonalArtMapHead() if tam else None
 
     def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
         masks = self.g1(torch.cat([cnt, ill], dim=1))
-        sketch = self.g2(torch.cat([masks, tex], dim=1))
+        y = self.g2(torch.cat([masks, tex], dim=1))
+        sketch = y if self.head is None else self.head(y, cnt, tex)
         return {"masks": masks, "sketch": sketch}
 
 

@@ -156,9 +156,11 @@ def _config() -> dict[str, Any]:
 def _ask_yes_no(title: str, text: str) -> bool:
     """A modal question (interactive runs only)."""
     gi.require_version("Gtk", "3.0")
-    from gi.repository import Gtk
+    from gi.repository import GimpUi, Gtk
 
+    GimpUi.init("dhi")  # GTK must be up; a second call is a no-op
     dialog = Gtk.MessageDialog(
+        title="DHI",
         message_type=Gtk.MessageType.QUESTION,
         buttons=Gtk.ButtonsType.YES_NO,
         text=title,

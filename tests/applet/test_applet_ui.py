@@ -25,7 +25,7 @@ import pytest
 from conftest import free_port, start_daemon, stop_daemon
 
 from daemon.client import Client
-from daemon.imageio import save_png
+from daemon.imageio import load_image, save_png
 
 pytestmark = pytest.mark.slow
 
@@ -146,7 +146,8 @@ def test_applet_drag_texture_apply_and_screenshot(xvfb: str, hatch_daemon) -> No
     with Client(endpoint, timeout=10) as c:
         ops = {o["name"] for o in c.call("info").result["operations"]}
         # What the GIMP plug-in does before the artist turns to the applet.
-        c.call("contour_put", {"source": "gimp", "name": "cube.xcf"}, [("image", cube_contour())])
+        sketch = load_image(ROOT / "samples" / "contours" / "cube.png")  # a bundled sample
+        c.call("contour_put", {"source": "gimp", "name": "cube.png"}, [("image", sketch)])
     root, app = make_app(endpoint)
     try:
         pump(root, lambda: app.connection == "connected", what="the applet to connect")
@@ -219,8 +220,8 @@ def test_applet_drag_texture_apply_and_screenshot(xvfb: str, hatch_daemon) -> No
         from tk_applet import photo
 
         shown = photo.read_back(app.result_photo)
-        assert shown.shape == (300, 300, 3)  # the 320² canvas scaled to fit 300²
-        contour_ink = (255 - cv2.cvtColor(app.contour[:, :, :3], cv2.COLOR_RGB2GRAY)).mean()
+        assert shown.shape == (300, 300, 3)  # the 384² canvas scaled to fit 300²
+        contour_ink = (255 - cv2.cvtColor(photo.to_rgb(app.contour), cv2.COLOR_RGB2GRAY)).mean()
         result_ink = (255 - cv2.cvtColor(app.result, cv2.COLOR_RGB2GRAY)).mean()
         shown_ink = (255 - cv2.cvtColor(shown, cv2.COLOR_RGB2GRAY)).mean()
         assert result_ink > contour_ink + 1.0 and shown_ink > contour_ink + 1.0

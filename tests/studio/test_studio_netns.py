@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from studio_harness import ROOT, make_keys
 
-from daemon import security
+from daemon import security, weights
 
 pytestmark = pytest.mark.slow
 
@@ -133,6 +133,8 @@ def test_client_in_a_network_namespace_hatches_over_curve(netns, tmp_path):
         assert "error" not in out, out
         assert out["ping"]["protocol"] == 1
         assert out["shape"][:2] == [128, 128], out
+        if (weights.WEIGHTS_DIR / "hatch_dm.pt").exists():  # the shipped model: really hatch
+            assert out["op"] == "hatch" and out["shape"] == [128, 128, 4], out
 
         # An unknown key from the same "machine" is refused at the handshake and logged.
         _, stranger = security.new_keypair(tmp_path / "stranger", "mallory")
