@@ -170,6 +170,7 @@ def gimp_table(endpoint: str, size: int, repeats: int) -> None:
     if not hatch_ok:
         print("   (the hatching model is not available in this daemon, so this times vectorise)")
     cols = [
+        ("connect", lambda r: r.get("setup", 0.0)),  # import, connect, ping, info
         ("GEGL read", lambda r: r.get("gegl_read", 0.0)),
         ("convert", lambda r: r.get("convert_in", 0.0) + r.get("convert_out", 0.0)),
         ("transport", lambda r: r.get("daemon_call", 0.0) + r.get("contour_put", 0.0)
@@ -178,7 +179,7 @@ def gimp_table(endpoint: str, size: int, repeats: int) -> None:
         ("write-back", lambda r: r.get("write_back", 0.0)),
         ("total", lambda r: r["total"]),
     ]  # fmt: skip
-    print(f"{'transport':<10}" + "".join(f"{name:>12}" for name, _ in cols) + f"{'ratio':>8}")
+    print(f"{'transport':<10}" + "".join(f"{name:>11}" for name, _ in cols) + f"{'ratio':>7}")
     medians: dict[str, list[float]] = {}
     for kind in TRANSPORTS:
         mine = [r for r in rows if r.get("transport_kind") == kind][1:]  # drop the warm-up
@@ -188,7 +189,7 @@ def gimp_table(endpoint: str, size: int, repeats: int) -> None:
         medians[kind] = [statistics.median(f(r) for r in mine) * 1000 for _, f in cols]
     for kind, vals in medians.items():
         base = medians.get("pyzmq", vals)[-1]
-        print(f"{kind:<10}" + "".join(f"{v:>10.1f}ms" for v in vals) + f"{vals[-1] / base:>7.2f}x")
+        print(f"{kind:<10}" + "".join(f"{v:>9.1f}ms" for v in vals) + f"{vals[-1] / base:>6.2f}x")
 
 
 def main() -> int:

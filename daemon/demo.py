@@ -19,6 +19,7 @@ STEPS: list[str] = [
     "daemon.plot.demo",
     "daemon.vector.demo",
     "daemon.hatch.demo",
+    "gimp_plugin.demo",
 ]
 
 

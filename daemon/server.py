@@ -116,10 +116,6 @@ class Server:
         isolated = any(o.isolate for o in self.operations.values())
         procs = self.options.procs
         self.procs = max(0, procs if procs is not None else (1 if isolated else 0))
-        # Workers start with the daemon when asked for or on a GPU (warm-up before the first
-        # artist); else with the first model job, so a laptop daemon that never runs one
-        # never pays for a worker process.
-        self._eager_workers = procs is not None or self.options.device != "cpu"
         self.scheduler = Scheduler(
             self.limits.max_jobs_per_client, self.limits.max_jobs_total, self.workers + self.procs
         )
@@ -458,19 +454,26 @@ class Server:
             tasks = self._threadq.take()
             if not tasks:
                 continue
-            self._begin(tasks)
-            replies = execute(tasks[0].operation, [t.job for t in tasks])
+            try:
+                self._begin(tasks)
+                replies = execute(tasks[0].operation, [t.job for t in tasks])
+            except Exception as exc:  # noqa: BLE001 - a lane must outlive any bug
+                log.exception("lane failed", extra={"op": tasks[0].job.op})
+                replies = [
+                    build_error(t.job.id, "internal", f"{t.job.op} failed: {exc!r}") for t in tasks
+                ]
             for task, frames in zip(tasks, replies, strict=True):
                 self._finish(task, frames)
 
     def _proc_lane(self, worker: WorkerProcess) -> None:
         try:
-            started = self._eager_workers and self._ensure_worker(worker, first=True)
+            # Start with the daemon: models load and warm up before the first artist's request.
+            started = self._ensure_worker(worker, first=True)
             while not self._closing.is_set():
                 tasks = self._procq.take()
                 if not tasks:
                     continue
-                if not started:
+                if not started:  # the first start failed: try again for this job
                     started = self._ensure_worker(worker, first=True)
                 if not self._ensure_worker(worker):
                     for t in tasks:
@@ -496,13 +499,18 @@ class Server:
 
                 try:
                     worker.run([t.job for t in tasks], on_reply)
-                except (WorkerFailed, zmq.ZMQError) as exc:
+                except Exception as exc:  # noqa: BLE001 - a dead worker, or a bug here
+                    if not isinstance(exc, WorkerFailed):
+                        log.exception("worker lane failed", extra={"worker": worker.index})
                     for i, t in enumerate(tasks):  # never silence: every job gets an answer
                         if i not in done:
                             self._finish(t, build_error(t.job.id, "internal", str(exc)))
-                    self._ensure_worker(worker, why=str(exc))
+                    self._ensure_worker(worker, why=str(exc) or type(exc).__name__)
                 else:
-                    worker.recycle_if_over_cap(self._closing.is_set)
+                    try:
+                        worker.recycle_if_over_cap(self._closing.is_set)
+                    except WorkerFailed as exc:  # the next job's _ensure_worker tries again
+                        log.error("worker recycling failed", extra={"why": str(exc)})
         finally:
             worker.stop()
 
@@ -517,6 +525,8 @@ class Server:
                 worker.restart(why or "the worker was not running", self._closing.is_set)
             return True
         except WorkerFailed as exc:
+            if self._closing.is_set():
+                return False  # stopped on purpose: the daemon is shutting down
             log.error("worker failed to start", extra={"worker": worker.index, "why": str(exc)})
             time.sleep(1.0)  # no tight restart loop on a worker that cannot start
             return False

@@ -322,9 +322,14 @@ def chain_vertices(
                 if v is not None:
                     seq.append(v)
                     continue
-            elif float(near_island[int(pt[1]), int(pt[0])]) < hook or any(
-                np.hypot(*(pt - e)) < hook for e in free_ends
-            ):
+            elif float(near_island[int(pt[1]), int(pt[0])]) < hook:
+                # A corner this close to an island is where the trace bends round it: the
+                # trace passes through that vertex.
+                isl = island_at(float(pt[0]), float(pt[1]))
+                if isl is not None and (not seq or seq[-1] != isl):
+                    seq.append(isl)
+                continue
+            elif any(np.hypot(*(pt - e)) < hook for e in free_ends):
                 continue
             seq.append(n_isl + len(pts))
             pts.append(pt.astype(np.float32))

@@ -121,3 +121,34 @@ def test_hatchmodel_config_rejects_bad_values() -> None:
         HatchNetConfig.from_dict({"variant": "xx"})
     with pytest.raises(ValueError, match="depth"):
         HatchNetConfig.from_dict({"depth": 12})
+
+
+def test_hatchmodel_tam_head_renders_the_tones_of_eq_4_1() -> None:
+    from daemon.models.hatch_nets import N_TONES, TonalArtMapHead
+
+    g = torch.Generator().manual_seed(1)
+    tex = (torch.rand(1, 4, 8, 8, generator=g) > 0.7).float() * -2 + 1  # binary strokes
+    white = torch.ones(1, 1, 8, 8)
+    head = TonalArtMapHead()
+    nested = torch.cummin((tex + 1) / 2, dim=1).values * 2 - 1
+    for k in range(N_TONES):
+        logits = torch.full((1, N_TONES, 8, 8), -30.0)
+        logits[:, k] = 30.0
+        out = head(logits, white, tex)
+        want = {0: white, N_TONES - 1: -white}.get(k)
+        want = nested[:, k - 1 : k] if want is None else want
+        assert torch.allclose(out, want, atol=1e-4)
+    # the contour is multiplied on top: ink stays ink whatever the tone
+    cnt = white.clone()
+    cnt[..., 3, :] = -1.0
+    out = head(torch.zeros(1, N_TONES, 8, 8), cnt, tex)
+    assert torch.allclose(out[..., 3, :], -torch.ones(1, 1, 8))
+
+
+@pytest.mark.parametrize("variant", ["dm", "sp"])
+def test_hatchmodel_tam_and_direct_heads(variant: str) -> None:
+    for head in ("tam", "direct"):
+        gen = build_generator(HatchNetConfig(variant=variant, head=head, **SMALL)).eval()
+        with torch.no_grad():
+            out = gen(*inputs())["sketch"]
+        assert out.shape == (2, 1, 64, 64) and out.abs().max() <= 1.0
