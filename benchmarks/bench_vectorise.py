@@ -2,7 +2,8 @@
 
 Every method sees the same 512² drawings (held-out test split of Hershey, KanjiVG and
 doodles at pen widths 2, 4 and 8 px) and is scored by the same code (daemon/vector/metrics.py).
-Baselines get the same Otsu ink mask DHI uses.
+Baselines get the same Otsu ink mask DHI uses. F1 scores pool the counts of all drawings of a
+pen width; F@1px and Chamfer are means per drawing; strokes ratio is emitted / drawn, summed.
 
 * DHI: with the U-Net's masks when daemon/weights/seg.pt exists, otherwise with the
   classical skeleton masks (said so in the table); and with the ground-truth masks as the
@@ -36,7 +37,7 @@ from daemon.vector.graph import (  # noqa: E402
     vectorise,
     vectorise_masks,
 )
-from daemon.vector.metrics import Drawing, dhi_drawing, evaluate, gt_drawing  # noqa: E402
+from daemon.vector.metrics import Drawing, dhi_drawing, evaluate, gt_drawing, pooled  # noqa: E402
 
 KEYS = ("junction_f1", "vertex_f1", "edge_f1", "fscore", "chamfer", "strokes_ratio")
 HEAD = ("junction F1", "vertex F1", "edge F1", "F@1px", "Chamfer px", "strokes ratio")
@@ -227,8 +228,8 @@ def quality_table(per_source: int, pens: tuple[float, ...]) -> list[str]:
             if fn is None:
                 lines.append(f"| {pen:g} | {name} |" + " n/a |" * (len(HEAD) + 1))
                 continue
-            rows = scores[(name, pen)]
-            vals = [float(np.mean([r[k] for r in rows])) for k in KEYS]
+            agg = pooled(scores[(name, pen)])
+            vals = [agg[k] for k in KEYS]
             ms_med = 1000 * float(np.median(times[(name, pen)]))
             lines.append(
                 f"| {pen:g} | {name} | "

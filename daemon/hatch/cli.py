@@ -89,6 +89,8 @@ def hatch_file(ns: argparse.Namespace, src: Path, dst: Path, extra: dict, tex_bu
     }
     if ns.resolution:
         args["resolution"] = ns.resolution
+    if ns.texture_scale:
+        args["texture_scale"] = ns.texture_scale
     buffers = [("image", image), *tex_buffers]
     result, out = run_daemon(ns, args, buffers) if ns.daemon else run_local(args, buffers)
     layer = np.asarray(out["layer"])
@@ -160,6 +162,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--variant", default="dm", help="model variant: dm (default), sp, se")
     p.add_argument("--seed", type=int, default=0, help="texture window and noise seed")
     p.add_argument("--resolution", type=int, help="working pixels per frame side (tiles above)")
+    p.add_argument(
+        "--texture-scale", type=float, help="canvas pixels per texture pixel (default: as trained)"
+    )
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output PNG or folder")
     p.add_argument("--composite", action="store_true", help="also write OUT-composite.png")
     p.add_argument("--daemon", action="store_true", help="use a running daemon")

@@ -410,12 +410,16 @@ def hatch_canvas(
     keep_lines: bool = False,
     want_masks: bool = False,
     progress: Callable[[float, str], None] | None = None,
+    texture_scale: float | None = None,
 ) -> HatchResult:
     """Hatch a grey-on-white H x W uint8 contour drawing; the layer is exactly H x W.
 
     `hint(size)` renders the illumination hint (the gnomon) at a size; `texture` is the
     (4, h, w) uint8 tone set; `seed` picks the texture window and the dropout noise
     (None: no noise, the mean prediction); `resolution` is the working size per frame side.
+    With the TAM head the predicted tones are re-rendered at canvas resolution with the
+    texture scaled by `texture_scale` (canvas pixels per texture pixel; default: strokes keep
+    their size relative to the object, as in the training sketches), so strokes stay crisp.
     """
     if grey.ndim != 2 or grey.dtype != np.uint8:
         raise HatchInputError(f"contour must be H x W uint8 grey, got {grey.shape} {grey.dtype}")
@@ -443,6 +447,7 @@ def hatch_canvas(
         ill = resize(ill, tile)
     if texture.ndim != 3 or texture.shape[0] != 4:
         raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {texture.shape}")
+    full_texture = texture
     texture = scale_texture(texture, model.size / TAM_REFERENCE_SIZE)
     tex = texture_window(texture, res, res, rng)
     if progress is not None:
@@ -454,8 +459,15 @@ def hatch_canvas(
         frame.paste(canvas, resize(from_unit(x), frame.side))
         return canvas
 
-    sketch = back(out["sketch"][0])
-    alpha = ink_of(sketch)
+    if "tones" in out:
+        scale = texture_scale or frame.side / TAM_REFERENCE_SIZE
+        if not 0.05 <= scale <= 16:
+            raise HatchInputError(f"texture_scale must be in [0.05, 16], got {scale}")
+        alpha = render_tones(out["tones"], frame, (h, w), scale_texture(full_texture, scale), rng)
+        sketch = np.clip(grey * (1.0 - alpha) + 0.5, 0, 255).astype(np.uint8)
+    else:
+        sketch = back(out["sketch"][0])
+        alpha = ink_of(sketch)
     # Fade the ink out towards the frame's edge, where the network sees no context, so the
     # frame never shows as a faint rectangle on a larger canvas.
     edge = max(2, frame.side // 25)
@@ -486,6 +498,33 @@ def hatch_canvas(
         "tiles": len(tile_starts(res, tile, tile // 4)) ** 2,
     }
     return HatchResult(layer, sketch, masks, info)
+
+
+def render_tones(
+    tones: np.ndarray,
+    frame: Frame,
+    shape: tuple[int, int],
+    texture: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Ink coverage (H x W float) of Eq. 4.1 at canvas resolution: the predicted tone
+    probabilities (6, R, R), upsampled over the frame, mix paper, the nested textures tiled
+    on the canvas from a seeded origin, and ink. One tone at a time, to bound memory."""
+    h, w = shape
+    tiled = texture_window(texture, h, w, rng)  # (4, h, w) uint8, screen-space tiling
+    alpha = np.zeros((h, w), np.float32)
+    nested = None
+    for k in range(1, tones.shape[0]):
+        p = np.zeros((h, w), np.float32)
+        frame.paste(
+            p, cv2.resize(tones[k], (frame.side, frame.side), interpolation=cv2.INTER_LINEAR)
+        )
+        if k <= tiled.shape[0]:
+            nested = tiled[k - 1] if nested is None else np.minimum(nested, tiled[k - 1])
+            alpha += p * (1.0 - nested.astype(np.float32) / 255.0)
+        else:  # the last tone is ink
+            alpha += p
+    return np.clip(alpha, 0.0, 1.0)
 
 
 def composite(grey: np.ndarray, layer: np.ndarray) -> np.ndarray:

@@ -31,7 +31,7 @@ from daemon import weights
 from daemon.hatch.infer import ONNX_OPSET, HatchInputError, HatchModel, export_onnx, hatch_canvas
 from daemon.imageio import to_gray_on_white
 from daemon.models.hatch_nets import MASKS, TONES, VARIANTS
-from daemon.ops import Job, Result, arg_bool, arg_int, arg_str, image_buffer, register
+from daemon.ops import Job, Result, arg_bool, arg_float, arg_int, arg_str, image_buffer, register
 from daemon.protocol import BadInput, TooLarge
 
 log = logging.getLogger("dhi.hatch")
@@ -97,7 +97,8 @@ _ONNX_LOCK = threading.Lock()
 
 def onnx_path(name: str, card: dict[str, Any]) -> Path:
     digest = str(card.get("sha256") or "unhashed")[:16]
-    return onnx_cache_dir() / f"{name}-{digest}-opset{ONNX_OPSET}.onnx"
+    # the graph version changes whenever the exported outputs do (v2: + "tones")
+    return onnx_cache_dir() / f"{name}-{digest}-opset{ONNX_OPSET}-g2.onnx"
 
 
 def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
@@ -232,6 +233,9 @@ def hatch(job: Job) -> Result:
     resolution = job.args.get("resolution")
     if resolution is not None:
         resolution = arg_int(job.args, "resolution", None, 32, 2048)
+    texture_scale = None
+    if job.args.get("texture_scale") is not None:
+        texture_scale = arg_float(job.args, "texture_scale", None, 0.05, 16.0)
     keep_lines = arg_bool(job.args, "keep_lines", False)
     want_masks = arg_bool(job.args, "masks", False)
     model = get_model(variant)
@@ -249,6 +253,7 @@ def hatch(job: Job) -> Result:
             resolution=resolution,
             keep_lines=keep_lines,
             want_masks=want_masks,
+            texture_scale=texture_scale,
             progress=lambda f, stage: job.progress(0.1 + 0.85 * f, stage),
         )
     except HatchInputError as exc:

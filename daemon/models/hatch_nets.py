@@ -314,7 +314,11 @@ class TonalArtMapHead(nn.Module):
     """
 
     def forward(self, logits: torch.Tensor, cnt: torch.Tensor, tex: torch.Tensor) -> torch.Tensor:
-        p = torch.softmax(logits, dim=1)
+        return self.render(torch.softmax(logits, dim=1), cnt, tex)
+
+    @staticmethod
+    def render(p: torch.Tensor, cnt: torch.Tensor, tex: torch.Tensor) -> torch.Tensor:
+        """Tone probabilities (B, 6, H, W) -> sketch in [-1, 1]."""
         t = (tex + 1.0) * 0.5  # [0, 1], white paper = 1
         nested = [t[:, 0:1]]
         for k in range(1, t.shape[1]):
@@ -337,7 +341,10 @@ class DirectGenerator(nn.Module):
 
     def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
         y = self.g(torch.cat([cnt, ill, tex], dim=1))
-        return {"sketch": y if self.head is None else self.head(y, cnt, tex)}
+        if self.head is None:
+            return {"sketch": y}
+        tones = torch.softmax(y, dim=1)  # also returned: the daemon re-renders them full size
+        return {"sketch": self.head.render(tones, cnt, tex), "tones": tones}
 
 
 class SplitGenerator(nn.Module):
@@ -356,8 +363,10 @@ class SplitGenerator(nn.Module):
     def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
         masks = self.g1(torch.cat([cnt, ill], dim=1))
         y = self.g2(torch.cat([masks, tex], dim=1))
-        sketch = y if self.head is None else self.head(y, cnt, tex)
-        return {"masks": masks, "sketch": sketch}
+        if self.head is None:
+            return {"masks": masks, "sketch": y}
+        tones = torch.softmax(y, dim=1)
+        return {"masks": masks, "sketch": self.head.render(tones, cnt, tex), "tones": tones}
 
 
 def build_generator(cfg: HatchNetConfig) -> DirectGenerator | SplitGenerator:

@@ -14,19 +14,20 @@ halves of the pair's rectangle, leaving out the vertex discs: a drawn pair whose
 are ink-free (max < -m) is a false positive and its threshold rises; an undrawn pair whose
 both halves are undrawn ink (min > m) is a false negative and its threshold falls.
 
-Three geometric rules make the pair test a graph test rather than a line detector, and both are
-applied identically on every path:
-* a pair whose segment passes within ρ = max(1.5, pen/2) px of a third vertex is not an edge
-  (it is the shortcut over a chain u-v-w);
-* a pair whose segment crosses paper (off both edge mask and ink) for more than
-  max(2, pen/2) px is not an edge: edges are straight runs on ink;
-* an accepted edge that a path of shorter accepted edges already follows (every vertex of
-  the path within pen/2 + 2 px of it) is a chord over a curve, and goes.
+Which pairs may be edges (applied identically on the naive and the pruned path):
+* a pair of consecutive vertices along a traced piece of the edge mask (``chain_links``,
+  from ``daemon.vector.vertices.chain_vertices``): this is edge-mask connectivity between
+  vertex islands, refined to the degree-2 chain vertices that follow curves;
+* a pair whose islands (nearly) touch, unless its segment passes within max(1.5, pen/2) px of
+  a third vertex (the shortcut over a chain u-v-w) or crosses more than max(2, pen/2) px of
+  paper (off both edge mask and ink);
+* and not a pair with η ≤ ``eta_floor``, which no threshold ever reaches.
+Of the accepted edges, one that a path of shorter accepted edges already follows (every vertex
+of the path within pen/2 + 2 px of it) is a chord over a curve, and goes.
 
-Speed: all O(n²) pairs is the seed's baseline (``naive=True``). The default tests only the
-candidates from edge-mask connectivity (vertices touching one edge-mask component) together
-with the Delaunay neighbours; pairs with η ≤ ``eta_floor`` are dropped up front on both paths,
-since no threshold ever goes that low.
+Speed: all O(n²) pairs is the seed's baseline (``naive=True``: η of every pair is computed,
+then the rules apply). The default computes η only for the admissible pairs, which the rules
+would keep anyway, so both give the same graph.
 """
 
 from __future__ import annotations
@@ -318,7 +319,6 @@ def infer_edges(
     p_vertex: np.ndarray,
     points: np.ndarray,
     radii: np.ndarray,
-    vertex_labels: np.ndarray,
     ink: np.ndarray,
     pen_width: float,
     params: EdgeParams | None = None,
@@ -328,6 +328,7 @@ def infer_edges(
 ) -> EdgeResult:
     """E^(i_max) of Eqs 3.8-3.9 (or E(β, τ) of Eq. 3.6 when ``i_max`` is 0).
 
+    ``points`` are the island vertices (the first ``n_islands``) then the chain vertices;
     ``ink`` is I, the binarised input (1 = ink); ``progress(i, i_max)`` is called per update.
     """
     prm = params or EdgeParams()

@@ -258,7 +258,6 @@ def vectorise_masks(
         p_vertex,
         points,
         radii,
-        verts.labels,
         ink,
         pen,
         prm.edge_params(),

@@ -12,6 +12,8 @@
   predicted samples within 1 px of the truth and of true samples within 1 px of the
   prediction; Chamfer is the mean of the two mean nearest distances.
 * Strokes ratio: strokes emitted over strokes drawn.
+* Over a data set (``pooled``), F1 scores come from the summed counts of all drawings and the
+  strokes ratio from the summed strokes; the curve scores are averaged per drawing.
 """
 
 from __future__ import annotations
@@ -134,7 +136,28 @@ def evaluate(pred: Drawing, gt: Drawing, radius: float = 3.0) -> dict[str, float
         "edge_f1": f1(e_tp, len(pchains), len(gchains))[2],
         **curve_scores(pred.curves, gt.curves),
         "strokes_ratio": pred.strokes / max(1, gt.strokes),
+        # Counts, for pooling F1 over a data set (a drawing without junctions then neither
+        # helps nor hurts the junction score).
+        "counts": {
+            "junction": (j_tp, len(pj), len(gj)),
+            "vertex": (len(pairs), len(pkey), len(gkey)),
+            "edge": (e_tp, len(pchains), len(gchains)),
+            "strokes": (pred.strokes, gt.strokes),
+        },
     }
+    return out
+
+
+def pooled(scores: list[dict]) -> dict[str, float]:
+    """Data-set scores: F1 from summed counts, curve scores averaged, strokes summed."""
+    out = {}
+    for kind in ("junction", "vertex", "edge"):
+        tp, npred, ngt = (sum(s["counts"][kind][k] for s in scores) for k in range(3))
+        out[f"{kind}_f1"] = f1(tp, npred, ngt)[2]
+    out["fscore"] = float(np.mean([s["fscore"] for s in scores]))
+    out["chamfer"] = float(np.mean([s["chamfer"] for s in scores]))
+    emitted, drawn = (sum(s["counts"]["strokes"][k] for s in scores) for k in range(2))
+    out["strokes_ratio"] = emitted / max(1, drawn)
     return out
 
 

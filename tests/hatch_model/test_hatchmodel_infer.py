@@ -23,11 +23,11 @@ from daemon.hatch.infer import (
 from daemon.models.hatch_nets import HatchNetConfig, build_generator
 
 
-def local_model(size: int = 64) -> HatchModel:
+def local_model(size: int = 64, head: str = "direct") -> HatchModel:
     """A real (untrained) generator with a small receptive field, so that tiling must
     reproduce the one-pass result wherever the blend gives a tile its full weight."""
     torch.manual_seed(0)
-    cfg = HatchNetConfig(variant="dm", ngf=8, depth=2, n_dropout=0)
+    cfg = HatchNetConfig(variant="dm", ngf=8, depth=2, n_dropout=0, head=head)
     return HatchModel(build_generator(cfg), cfg, {"input_size": size, "net": cfg.as_dict()})
 
 
@@ -44,10 +44,11 @@ def hint(size: int) -> np.ndarray:
     return render_gnomon(135.0, 40.0, size=size)
 
 
+@pytest.mark.parametrize("head", ["direct", "tam"])
 @pytest.mark.parametrize("shape", [(64, 64), (123, 457), (300, 200), (37, 5), (1, 1)])
-def test_hatchmodel_layer_is_exactly_canvas_size(shape: tuple[int, int]) -> None:
+def test_hatchmodel_layer_is_exactly_canvas_size(shape: tuple[int, int], head: str) -> None:
     grey = drawing(*shape)
-    res = hatch_canvas(local_model(), grey, hint, TEX, seed=3)
+    res = hatch_canvas(local_model(head=head), grey, hint, TEX, seed=3)
     assert res.layer.shape == (*shape, 4) and res.layer.dtype == np.uint8
     assert res.sketch.shape == shape
     assert (res.layer[:, :, :3] == 0).all()  # black ink; alpha carries the hatching
@@ -120,3 +121,19 @@ def test_hatchmodel_bad_pipeline_inputs() -> None:
         hatch_canvas(model, drawing(64, 64), hint, TEX[:3])
     with pytest.raises(HatchInputError, match="masks"):
         hatch_canvas(model, drawing(64, 64), hint, TEX, want_masks=True)
+
+
+def test_hatchmodel_tam_tones_are_rendered_at_canvas_resolution() -> None:
+    grey = drawing(400, 400)
+    model = local_model(head="tam")
+    fine = hatch_canvas(model, grey, hint, TEX, seed=1, texture_scale=1.0)
+    coarse = hatch_canvas(model, grey, hint, TEX, seed=1, texture_scale=4.0)
+    assert fine.layer.shape == coarse.layer.shape == (400, 400, 4)
+
+    # finer strokes: more alternation between ink and paper along the rows
+    def edges(layer: np.ndarray) -> float:
+        return float(np.abs(np.diff(layer[:, :, 3].astype(np.float32), axis=1)).mean())
+
+    assert edges(fine.layer) > edges(coarse.layer)
+    with pytest.raises(HatchInputError, match="texture_scale"):
+        hatch_canvas(model, grey, hint, TEX, texture_scale=100.0)

@@ -125,7 +125,7 @@ def test_vector_feedback_removes_an_edge_without_ink():
     p_edge = np.maximum(probs[1], hallucinated * (probs[2] < 0.5))
     pen = estimate_pen_width(ink)
     pairs = {(int(a), int(b)) for a, b in all_pairs(len(v))}  # offer every pair
-    args = (p_edge, probs[2], v.points, island_radii(v), v.labels, ink, pen)
+    args = (p_edge, probs[2], v.points, island_radii(v), ink, pen)
     naive = infer_edges(*args, EdgeParams(i_max=0), chain_links=pairs)
     fed = infer_edges(*args, EdgeParams(i_max=10), chain_links=pairs)
     assert len(naive.edges) == 3
