@@ -40,7 +40,7 @@ class VectorParams:
     i_max: int = 10  # feedback iterations; 0 is naive inference
     naive: bool = False  # test all vertex pairs (the seed's O(n²) baseline)
     tolerance: float = 0.0  # stroke simplification tolerance, px (0: keep every vertex)
-    curve_tolerance: float = 0.8  # how far a chain may stray from the traced curve, px
+    curve_tolerance: float = 0.5  # how far a chain may stray from the traced curve, px
     pen_width: float | None = None  # None: estimate from the ink
     vertex_threshold: float = 0.5
     edge_threshold: float = 0.5

@@ -203,7 +203,7 @@ class Chains:
 def chain_vertices(
     p_edge: np.ndarray,
     vertices: Vertices,
-    tolerance: float = 0.8,
+    tolerance: float = 0.5,
     edge_threshold: float = 0.5,
     min_gap: float = 2.0,
     pen_width: float = 1.0,

@@ -108,7 +108,15 @@ def test_vector_feedback_recovers_an_edge_that_naive_inference_misses():
     assert set(deg_fed.tolist()) == {2}  # recovered: a closed triangle
     assert len(fed.strokes) == 1 and np.allclose(fed.strokes[0][0], fed.strokes[0][-1])
     assert fed.iterations >= 1
-    assert fed.history[0] == naive.edges
+
+    # The loop's first graph is the naive one (vertex numbering may differ: unused chain
+    # vertices are dropped from each result, so compare the segments).
+    def segments(g, edges):
+        return sorted(
+            tuple(sorted(map(tuple, g.vertices[[a, b]].round(3).tolist()))) for a, b in edges
+        )
+
+    assert segments(fed, fed.history[0]) == segments(naive, naive.edges)
 
 
 def test_vector_feedback_removes_an_edge_without_ink():
