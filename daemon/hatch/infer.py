@@ -147,8 +147,8 @@ class OnnxRunner:
 class HatchModel:
     """A loaded generator with its card: `run(cnt, ill, tex, seed)` on [-1, 1] arrays.
 
-    Runs on ONNX Runtime when the card's ONNX export is present and intact (it measured
-    about 2x faster than eager torch on these CPUs, see benchmarks/bench_hatch.py), else
+    Runs on ONNX Runtime once `use_onnx` is given its traced copy (it measured
+    faster than eager torch on these CPUs, see benchmarks/bench_hatch.py), else
     on eager torch; both take the same seeded dropout masks, so a seed means the same.
     """
 

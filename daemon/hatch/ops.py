@@ -102,8 +102,8 @@ def onnx_path(name: str, card: dict[str, Any]) -> Path:
 
 
 def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
-    """Move `model` to ONNX Runtime (about 2x faster than eager torch here, see
-    benchmarks/bench_hatch.py). The ONNX copy is traced from the loaded fp16 weights once and
+    """Move `model` to ONNX Runtime (1.06x faster than eager torch on an idle
+    2-core CPU, 2-10x under load: benchmarks/bench_hatch.py). The ONNX copy is traced from the loaded fp16 weights once and
     cached by their sha256. In the daemon the first request starts the export in the
     background while torch serves; in-process callers (`dhi hatch`) wait for it once."""
     with _ONNX_LOCK:

@@ -94,3 +94,17 @@ def test_load_default_returns_none_when_weights_are_missing(
     assert segment.load_default("seg") is None
     status = {s.name: s for s in weights.statuses()}
     assert status["seg"].available is False and "missing" in status["seg"].reason
+
+
+def test_shipped_weights_load_and_segment_held_out_drawings() -> None:
+    from training.lines.sample import make_sample
+    from training.seg.metrics import SegScore
+
+    seg = Segmenter.load("seg")
+    assert seg.card["sha256"] == sha256_file(weights.WEIGHTS_DIR / "seg.pt")
+    score = SegScore()
+    for source in ("hershey", "kanjivg", "doodle"):
+        s = make_sample(source, "test", 11)
+        score.add(seg.predict(s.image).argmax(axis=0), s.labels)
+    # A floor well under the card's measured test mIoU: catches a broken export or input convention.
+    assert score.summary()["miou"] > 0.7

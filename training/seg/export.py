@@ -54,6 +54,8 @@ def export(
             "overall": model["metrics"]["all"],
             "groups": {k: v for k, v in model["metrics"].items() if k != "all"},
         }
+    targets = {"miou": 0.98, "iou_vertex": 0.90, "vertex_recall": 0.98}  # issue's goals
+    overall = metrics.get("test", {}).get("overall", {})
     card = {
         "name": name,
         "variant": "fp16",
@@ -81,6 +83,10 @@ def export(
         "command": command,
         "commit": git_commit(),
         "metrics": metrics,
+        "targets": {
+            k: {"goal": v, "measured": overall.get(k), "met": bool(overall.get(k, 0) >= v)}
+            for k, v in targets.items()
+        },
         "sha256": sha256_file(pt),
         "bytes": pt.stat().st_size,
     }

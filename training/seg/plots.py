@@ -49,11 +49,20 @@ def plot_runs(runs: list[Path], out_dir: Path, prefix: str = "") -> list[Path]:
         ax_iou.plot(
             steps, [100 * r["val"]["iou_vertex"] for r in val], "--", label=f"{label} vertex IoU"
         )
-        ax_loss.semilogy(steps, [r["val"]["xent"] for r in val], label=f"{label} xent")
+        (line,) = ax_loss.semilogy(
+            steps, [r["val"]["loss"] for r in val], label=f"{label} objective"
+        )
+        ax_loss.semilogy(
+            steps,
+            [r["val"]["xent"] for r in val],
+            "--",
+            color=line.get_color(),
+            label=f"{label} plain xent",
+        )
     ax_iou.set(xlabel="step", ylabel="validation IoU (%)", title="Validation IoU (cf. Fig. 3.6)")
     ax_loss.set(
         xlabel="step",
-        ylabel="validation cross-entropy (log)",
+        ylabel="validation loss (log scale)",
         title="Validation loss (cf. Fig. 3.7)",
     )
     for ax in (ax_iou, ax_loss):
