@@ -18,7 +18,12 @@ JSON = st.recursive(
     max_leaves=12,
 )
 # Only quick operations (and names that are not operations): the fuzz must not start long jobs.
-OPS = st.sampled_from(["ping", "info", "cancel", "no-such-op", ""]) | st.text(max_size=10)
+# Hypothesis also draws string constants found in the code base, so real operation names
+# come up in `text()`: keep the ones that may legitimately run long out of it.
+LONG = {"sleep", "plot", "bench_net", "vectorise", "hatch", "export", "contour_put", "gnomon"}
+OPS = st.sampled_from(["ping", "info", "cancel", "no-such-op", ""]) | st.text(max_size=10).filter(
+    lambda s: s not in LONG
+)
 SHAPE = st.lists(
     st.integers(min_value=-5, max_value=2**40) | st.floats() | st.text(max_size=2), max_size=4
 )
@@ -35,7 +40,7 @@ HEADER = st.fixed_dictionaries(
     optional={
         "dhi": st.sampled_from([1, 1, 1, 0, 2, "1", True]),
         "id": st.text(min_size=1, max_size=12) | JSON,
-        "op": OPS | JSON,
+        "op": OPS | JSON.filter(lambda v: not (isinstance(v, str) and v in LONG)),
         "args": st.dictionaries(st.sampled_from(["target", "seconds", "x"]), JSON) | JSON,
         "buffers": st.lists(SPEC, max_size=3) | JSON,
     },
