@@ -10,6 +10,7 @@ import argparse
 import importlib
 import json
 import sys
+from typing import Any
 
 from daemon import __version__
 from daemon.protocol import Limits
@@ -54,28 +55,35 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return run_server(args.bind, args.workers, limits, serve_options(args))
 
 
-def cmd_ping(args: argparse.Namespace) -> int:
+def query_daemon(args: argparse.Namespace, method: str) -> tuple[Any, str] | None:
+    """Call `Client.<method>()` with the command's connection options.
+
+    Returns (result, endpoint), or prints the daemon's error (which says how to start one)
+    and returns None, so every command that asks the daemon something fails the same way."""
     from daemon.client import DHIError
 
     try:
         with _client(args) as client:
-            result = client.ping()
+            return getattr(client, method)(), client.endpoint
     except DHIError as exc:
-        print(f"dhi ping: {exc.message}", file=sys.stderr)
+        print(f"dhi {args.command}: {exc.message}", file=sys.stderr)
+        return None
+
+
+def cmd_ping(args: argparse.Namespace) -> int:
+    answer = query_daemon(args, "ping")
+    if answer is None:
         return 1
-    print(f"DHI daemon {result['version']} (protocol {result['protocol']}) at {client.endpoint}")
+    result, endpoint = answer
+    print(f"DHI daemon {result['version']} (protocol {result['protocol']}) at {endpoint}")
     return 0
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from daemon.client import DHIError
-
-    try:
-        with _client(args) as client:
-            info = client.info()
-    except DHIError as exc:
-        print(f"dhi info: {exc.message}", file=sys.stderr)
+    answer = query_daemon(args, "info")
+    if answer is None:
         return 1
+    info = answer[0]
     if args.json:
         print(json.dumps(info, indent=2))
         return 0

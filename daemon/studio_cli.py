@@ -143,26 +143,13 @@ def cmd_keys_show(args: argparse.Namespace) -> int:
 # ---- dhi stats -----------------------------------------------------------------------------
 
 
-def _client(args: argparse.Namespace) -> Any:
-    from daemon.client import Client
-
-    return Client(
-        args.endpoint,
-        timeout=args.timeout,
-        server_key=getattr(args, "server_key", None),
-        client_key=getattr(args, "client_key", None),
-    )
-
-
 def cmd_stats(args: argparse.Namespace) -> int:
-    from daemon.client import DHIError
+    from daemon.cli import query_daemon
 
-    try:
-        with _client(args) as client:
-            s = client.stats()
-    except DHIError as exc:
-        print(f"dhi stats: {exc.message}", file=sys.stderr)
+    answer = query_daemon(args, "stats")
+    if answer is None:
         return 1
+    s = answer[0]
     if args.json:
         print(json.dumps(s, indent=2))
         return 0

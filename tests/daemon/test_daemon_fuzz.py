@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from daemon.client import Client
+from daemon.protocol import ERROR_CODES
 
 JSON = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
@@ -72,14 +73,8 @@ def test_fuzz_frames(daemon):
         assert reply["dhi"] == 1
         assert reply["event"] in ("result", "error")
         if reply["event"] == "error":
-            assert reply["error"]["code"] in (
-                "bad_request",
-                "bad_input",
-                "too_large",
-                "unknown_op",
-                "busy",
-                "cancelled",
-            ), reply
+            # Any documented code except `internal`, which would be a daemon bug.
+            assert reply["error"]["code"] in set(ERROR_CODES) - {"internal"}, reply
             assert reply["error"]["message"]
         answered += 1
 
