@@ -11,20 +11,22 @@ curve, the same as the numpy renderer does.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
-import traceback
 
 import bmesh  # type: ignore[import-not-found]
 import bpy  # type: ignore[import-not-found]
 from mathutils import Vector  # type: ignore[import-not-found]
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
 
-def emit(event: dict) -> None:
-    sys.stdout.write("SHAD3S " + json.dumps(event) + "\n")
-    sys.stdout.flush()
+from blender_scripts.job_io import JobChannel  # noqa: E402
+
+CHANNEL = JobChannel("SHAD3S", "render_gnomon.py")
+emit = CHANNEL.emit
 
 
 def _material(name: str, albedo: float) -> bpy.types.Material:
@@ -123,24 +125,5 @@ def run(job: dict) -> None:
     emit({"event": "done"})
 
 
-def main() -> int:
-    argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
-    try:
-        with open(argv[0], encoding="utf-8") as f:
-            run(json.load(f))
-    except Exception as exc:  # noqa: BLE001 - the host prints it plainly
-        emit(
-            {
-                "event": "error",
-                "message": f"{type(exc).__name__}: {exc}",
-                "trace": traceback.format_exc(),
-            }
-        )
-        return 1
-    return 0
-
-
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    os._exit(code)
+    CHANNEL.main(run)

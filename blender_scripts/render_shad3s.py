@@ -11,11 +11,9 @@ resampled with the next attempt number, deterministically.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
-import traceback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
@@ -25,6 +23,7 @@ import bpy  # type: ignore[import-not-found]  # noqa: E402
 
 from blender_scripts.cameras import PoseConfig, sample_pose  # noqa: E402
 from blender_scripts.grammar import Composite, GrammarConfig, sample_composite, scene_rng  # noqa: E402
+from blender_scripts.job_io import JobChannel  # noqa: E402
 from blender_scripts.scene import (  # noqa: E402
     Degenerate,
     build_composite,
@@ -35,10 +34,8 @@ from blender_scripts.scene import (  # noqa: E402
     setup_stage,
 )
 
-
-def emit(event: dict) -> None:
-    sys.stdout.write("SHAD3S " + json.dumps(event) + "\n")
-    sys.stdout.flush()
+CHANNEL = JobChannel("SHAD3S", "render_shad3s.py")
+emit = CHANNEL.emit
 
 
 def run(job: dict) -> None:
@@ -109,28 +106,5 @@ def run(job: dict) -> None:
     emit({"event": "done"})
 
 
-def main() -> int:
-    argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
-    if len(argv) != 1:
-        emit({"event": "error", "message": "usage: blender -b -P render_shad3s.py -- JOB.json"})
-        return 2
-    try:
-        with open(argv[0], encoding="utf-8") as f:
-            job = json.load(f)
-        run(job)
-    except Exception as exc:  # noqa: BLE001 - report to the host, which prints it plainly
-        emit(
-            {
-                "event": "error",
-                "message": f"{type(exc).__name__}: {exc}",
-                "trace": traceback.format_exc(),
-            }
-        )
-        return 1
-    return 0
-
-
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    os._exit(code)  # skip Blender's slow teardown; the host only needs the events
+    CHANNEL.main(run)

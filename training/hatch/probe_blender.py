@@ -9,16 +9,15 @@ and the light directions are fixed instead of sampled. One `PROBE {json}` line p
 
 from __future__ import annotations
 
-import json
 import os
 import sys
-import traceback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 from blender_scripts.grammar import Composite, Primitive, decode  # noqa: E402
+from blender_scripts.job_io import JobChannel  # noqa: E402
 from blender_scripts.scene import (  # noqa: E402
     build_composite,
     clear_solids,
@@ -28,10 +27,8 @@ from blender_scripts.scene import (  # noqa: E402
     setup_stage,
 )
 
-
-def emit(event: dict) -> None:
-    sys.stdout.write("PROBE " + json.dumps(event) + "\n")
-    sys.stdout.flush()
+CHANNEL = JobChannel("PROBE", "probe_blender.py")
+emit = CHANNEL.emit
 
 
 def run(job: dict) -> None:
@@ -52,18 +49,5 @@ def run(job: dict) -> None:
     emit({"event": "done"})
 
 
-def main() -> int:
-    argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
-    try:
-        with open(argv[0], encoding="utf-8") as f:
-            run(json.load(f))
-    except Exception as exc:  # noqa: BLE001 - report to the host
-        emit({"event": "error", "message": f"{exc!r}", "trace": traceback.format_exc()})
-        return 1
-    return 0
-
-
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    os._exit(code)
+    CHANNEL.main(run)
