@@ -15,6 +15,7 @@ which closes the connection, and the daemon then cancels the job.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
 import time
@@ -74,6 +75,41 @@ def _success(procedure: Gimp.Procedure, *values: Any) -> Any:
         result.remove(i)  # new_return_values filled in defaults; replace them in place
         result.insert(i, _gvalue(value))
     return result
+
+
+class Session:
+    """The daemon client and progress bar of one procedure run, closed whatever happens."""
+
+    def __init__(self) -> None:
+        self.client: dhi_client.Client | None = None
+        self.progress: GimpProgress | None = None
+
+
+def guarded(action: str):
+    """Run a procedure with a Session; UserError and DaemonError become GIMP error returns.
+
+    Every DHI procedure needs the same ending: a message that says what to do, the progress
+    bar ended and the connection closed (a plot handed over goes on in the daemon)."""
+
+    def wrap(body):
+        @functools.wraps(body)
+        def run(procedure, run_mode, image, drawables, config, _data):
+            session = Session()
+            try:
+                return body(procedure, run_mode, image, drawables, config, session)
+            except UserError as exc:
+                return _error(procedure, str(exc), exc.calling)
+            except DaemonError as exc:
+                return _error(procedure, f"DHI {action} failed: {exc.message}")
+            finally:
+                if session.progress is not None:
+                    session.progress.end()
+                if session.client is not None:
+                    session.client.close()
+
+        return run
+
+    return wrap
 
 
 def _gvalue(value: Any) -> GObject.Value:
@@ -459,95 +495,84 @@ def _hatch_dialog(procedure, config, note: str) -> bool:
     return bool(ok)
 
 
-def run_hatch(procedure, run_mode, image, drawables, config, _data):
-    client = None
-    progress = None
+@guarded("Hatch")
+def run_hatch(procedure, run_mode, image, drawables, config, session: Session):
     tm = Timings(HATCH)
-    try:
-        layer = pick_layer(image, drawables)
-        region_of(image, layer)  # fail on a bad selection before any dialog
-        client = connect(config.get_property("endpoint"), run_mode)
-        require_op(client, "hatch", "Hatch")
-        if run_mode == Gimp.RunMode.INTERACTIVE:
-            note = _prefill_from_daemon(client, config)
-            if not _hatch_dialog(procedure, config, note):
-                return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
-        az = float(config.get_property("azimuth"))
-        el = float(config.get_property("elevation"))
-        texture = str(config.get_property("texture") or "")
-        variant = str(config.get_property("variant"))
-        seed = int(config.get_property("seed"))
-        timeout = float(config.get_property("timeout"))
-        if run_mode == Gimp.RunMode.INTERACTIVE and client.has("settings_set"):
-            # Tell the applet what was chosen here, so both show the same light.
-            with contextlib.suppress(DaemonError):  # sharing is a convenience
-                client.call(
-                    "settings_set",
-                    {
-                        "azimuth": az,
-                        "elevation": el,
-                        "texture": texture,
-                        "variant": variant,
-                        "seed": seed,
-                    },
-                    timeout=client.connect_timeout,
-                )
+    layer = pick_layer(image, drawables)
+    region_of(image, layer)  # fail on a bad selection before any dialog
+    client = session.client = connect(config.get_property("endpoint"), run_mode)
+    require_op(client, "hatch", "Hatch")
+    if run_mode == Gimp.RunMode.INTERACTIVE:
+        note = _prefill_from_daemon(client, config)
+        if not _hatch_dialog(procedure, config, note):
+            return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
+    az = float(config.get_property("azimuth"))
+    el = float(config.get_property("elevation"))
+    texture = str(config.get_property("texture") or "")
+    variant = str(config.get_property("variant"))
+    seed = int(config.get_property("seed"))
+    timeout = float(config.get_property("timeout"))
+    if run_mode == Gimp.RunMode.INTERACTIVE and client.has("settings_set"):
+        # Tell the applet what was chosen here, so both show the same light.
+        with contextlib.suppress(DaemonError):  # sharing is a convenience
+            client.call(
+                "settings_set",
+                {
+                    "azimuth": az,
+                    "elevation": el,
+                    "texture": texture,
+                    "variant": variant,
+                    "seed": seed,
+                },
+                timeout=client.connect_timeout,
+            )
 
-        progress = GimpProgress("DHI Hatch")
-        progress.span(0.0, 0.05, "reading the layer")
-        tm.lap("setup")
-        region, image_buf, mask, read_t = read_drawing(image, layer, client)
-        tm.lap("read")
-        if client.has("contour_put"):
-            with contextlib.suppress(DaemonError):  # the applet previews what GIMP sent
-                client.call(
-                    "contour_put",
-                    {"source": "gimp", "name": layer.get_name()},
-                    [image_buf],
-                    timeout=client.connect_timeout + 10,
-                )
-            tm.lap("contour_put")
-        progress.span(0.05, 0.95, "hatching")
-        args = {
-            "azimuth": az,
-            "elevation": el,
-            "variant": variant,
-            "seed": seed,
-            "keep_lines": bool(config.get_property("keep-lines")),
-        }
-        if texture:
-            args["texture"] = texture
-        reply = client.call("hatch", args, [image_buf], timeout=timeout, on_progress=progress)
-        tm.lap("daemon_call")
-        progress.span(0.95, 1.0, "adding the layer")
-        buf = result_buffer(reply, ("layer",), region)
-        ink = as_rgba_ink(buf, mask)
-        tm.lap("convert_out")
-        name = pixels.hatch_layer_name(az, el, texture, variant, seed)
-        image.undo_group_start()
-        try:
-            new = add_layer(image, layer, name, region, ink, pixels.FORMAT_RGBA)
-            image.set_selected_layers([new])
-        finally:
-            image.undo_group_end()
-        tm.lap("write_back")
-        tm.write(
-            **read_t,
-            inference=float(reply.result.get("ms", 0.0)) / 1000,
-            transport_kind=client.transport,
-            pixels=region.pixels,
-        )
-        Gimp.displays_flush()
-        return _success(procedure, new)
-    except UserError as exc:
-        return _error(procedure, str(exc), exc.calling)
-    except DaemonError as exc:
-        return _error(procedure, f"DHI Hatch failed: {exc.message}")
+    progress = session.progress = GimpProgress("DHI Hatch")
+    progress.span(0.0, 0.05, "reading the layer")
+    tm.lap("setup")
+    region, image_buf, mask, read_t = read_drawing(image, layer, client)
+    tm.lap("read")
+    if client.has("contour_put"):
+        with contextlib.suppress(DaemonError):  # the applet previews what GIMP sent
+            client.call(
+                "contour_put",
+                {"source": "gimp", "name": layer.get_name()},
+                [image_buf],
+                timeout=client.connect_timeout + 10,
+            )
+        tm.lap("contour_put")
+    progress.span(0.05, 0.95, "hatching")
+    args = {
+        "azimuth": az,
+        "elevation": el,
+        "variant": variant,
+        "seed": seed,
+        "keep_lines": bool(config.get_property("keep-lines")),
+    }
+    if texture:
+        args["texture"] = texture
+    reply = client.call("hatch", args, [image_buf], timeout=timeout, on_progress=progress)
+    tm.lap("daemon_call")
+    progress.span(0.95, 1.0, "adding the layer")
+    buf = result_buffer(reply, ("layer",), region)
+    ink = as_rgba_ink(buf, mask)
+    tm.lap("convert_out")
+    name = pixels.hatch_layer_name(az, el, texture, variant, seed)
+    image.undo_group_start()
+    try:
+        new = add_layer(image, layer, name, region, ink, pixels.FORMAT_RGBA)
+        image.set_selected_layers([new])
     finally:
-        if progress is not None:
-            progress.end()
-        if client is not None:
-            client.close()
+        image.undo_group_end()
+    tm.lap("write_back")
+    tm.write(
+        **read_t,
+        inference=float(reply.result.get("ms", 0.0)) / 1000,
+        transport_kind=client.transport,
+        pixels=region.pixels,
+    )
+    Gimp.displays_flush()
+    return _success(procedure, new)
 
 
 # ---- Vectorise ---------------------------------------------------------------------------
@@ -642,95 +667,84 @@ def add_reconstruction_layer(image, above, region, paths, pen_width: float) -> G
     return layer
 
 
-def run_vectorise(procedure, run_mode, image, drawables, config, _data):
-    client = None
-    progress = None
+@guarded("Vectorise")
+def run_vectorise(procedure, run_mode, image, drawables, config, session: Session):
     tm = Timings(VECTORISE)
+    layer = pick_layer(image, drawables)
+    region_of(image, layer)
+    client = session.client = connect(config.get_property("endpoint"), run_mode)
+    require_op(client, "vectorise", "Vectorise to paths")
+    if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
+        procedure,
+        config,
+        VECTORISE,
+        "DHI Vectorise to paths",
+        ["one-path", "reconstruction", "masks", "beta", "tau", "lam", "i-max", "tolerance"],
+    ):
+        return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
+    want_recon = bool(config.get_property("reconstruction"))
+    want_masks = bool(config.get_property("masks"))
+    progress = session.progress = GimpProgress("DHI Vectorise")
+    progress.span(0.0, 0.05, "reading the layer")
+    tm.lap("setup")
+    region, image_buf, _mask, read_t = read_drawing(image, layer, client)
+    tm.lap("read")
+    args = {
+        "beta": float(config.get_property("beta")),
+        "tau": float(config.get_property("tau")),
+        "lam": float(config.get_property("lam")),
+        "i_max": int(config.get_property("i-max")),
+        "tolerance": float(config.get_property("tolerance")),
+        "masks": want_masks,
+    }
+    progress.span(0.05, 0.95, "vectorising")
+    reply = client.call(
+        "vectorise",
+        args,
+        [image_buf],
+        timeout=float(config.get_property("timeout")),
+        on_progress=progress,
+    )
+    tm.lap("daemon_call")
+    progress.span(0.95, 1.0, "adding paths")
+    strokes = strokes_of(reply.result)
+    info = reply.result.get("info") or {}
+    image.undo_group_start()
     try:
-        layer = pick_layer(image, drawables)
-        region_of(image, layer)
-        client = connect(config.get_property("endpoint"), run_mode)
-        require_op(client, "vectorise", "Vectorise to paths")
-        if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
-            procedure,
-            config,
-            VECTORISE,
-            "DHI Vectorise to paths",
-            ["one-path", "reconstruction", "masks", "beta", "tau", "lam", "i-max", "tolerance"],
-        ):
-            return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
-        want_recon = bool(config.get_property("reconstruction"))
-        want_masks = bool(config.get_property("masks"))
-        progress = GimpProgress("DHI Vectorise")
-        progress.span(0.0, 0.05, "reading the layer")
-        tm.lap("setup")
-        region, image_buf, _mask, read_t = read_drawing(image, layer, client)
-        tm.lap("read")
-        args = {
-            "beta": float(config.get_property("beta")),
-            "tau": float(config.get_property("tau")),
-            "lam": float(config.get_property("lam")),
-            "i_max": int(config.get_property("i-max")),
-            "tolerance": float(config.get_property("tolerance")),
-            "masks": want_masks,
-        }
-        progress.span(0.05, 0.95, "vectorising")
-        reply = client.call(
-            "vectorise",
-            args,
-            [image_buf],
-            timeout=float(config.get_property("timeout")),
-            on_progress=progress,
+        # Vertices use the pixel-centre convention (pixel c's centre is x = c);
+        # in GIMP that centre is at c + 0.5.
+        paths = add_paths(
+            image,
+            strokes,
+            region,
+            bool(config.get_property("one-path")),
+            f"DHI {layer.get_name()}",
+            0.5,
         )
-        tm.lap("daemon_call")
-        progress.span(0.95, 1.0, "adding paths")
-        strokes = strokes_of(reply.result)
-        info = reply.result.get("info") or {}
-        image.undo_group_start()
-        try:
-            # Vertices use the pixel-centre convention (pixel c's centre is x = c);
-            # in GIMP that centre is at c + 0.5.
-            paths = add_paths(
+        top = layer
+        if want_masks:
+            top = add_masks_layer(
                 image,
-                strokes,
+                top,
                 region,
-                bool(config.get_property("one-path")),
-                f"DHI {layer.get_name()}",
-                0.5,
+                result_buffer(reply, ("masks",), region, ("float32", "uint8")),
             )
-            top = layer
-            if want_masks:
-                top = add_masks_layer(
-                    image,
-                    top,
-                    region,
-                    result_buffer(reply, ("masks",), region, ("float32", "uint8")),
-                )
-            if want_recon and paths:
-                pen = float(info.get("pen_width") or 2.0)
-                top = add_reconstruction_layer(image, top, region, paths, pen)
-        finally:
-            image.undo_group_end()
-        tm.lap("write_back")
-        server_ms = (info.get("timings_ms") or {}).get("total", 0.0)
-        tm.write(
-            **read_t,
-            inference=float(server_ms) / 1000,
-            transport_kind=client.transport,
-            pixels=region.pixels,
-            strokes=len(strokes),
-        )
-        Gimp.displays_flush()
-        return _success(procedure, paths[0] if paths else None, len(strokes))
-    except UserError as exc:
-        return _error(procedure, str(exc), exc.calling)
-    except DaemonError as exc:
-        return _error(procedure, f"DHI Vectorise failed: {exc.message}")
+        if want_recon and paths:
+            pen = float(info.get("pen_width") or 2.0)
+            top = add_reconstruction_layer(image, top, region, paths, pen)
     finally:
-        if progress is not None:
-            progress.end()
-        if client is not None:
-            client.close()
+        image.undo_group_end()
+    tm.lap("write_back")
+    server_ms = (info.get("timings_ms") or {}).get("total", 0.0)
+    tm.write(
+        **read_t,
+        inference=float(server_ms) / 1000,
+        transport_kind=client.transport,
+        pixels=region.pixels,
+        strokes=len(strokes),
+    )
+    Gimp.displays_flush()
+    return _success(procedure, paths[0] if paths else None, len(strokes))
 
 
 # ---- Send to plotter and Export: a stroke document from paths or the layer -------------------
@@ -871,114 +885,92 @@ def hand_over_plot(client: dhi_client.Client, args: dict[str, Any], progress: Gi
         raise UserError(f"The plot ended before it started: {plot.get('error') or plot}") from None
 
 
-def run_plot(procedure, run_mode, image, drawables, config, _data):
-    client = None
-    progress = None
-    try:
-        client = connect(config.get_property("endpoint"), run_mode)
-        require_op(client, "plot", "Send to plotter")
-        if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
-            procedure, config, PLOT, "DHI Send to plotter", ["source", "profile", "port"]
-        ):
-            return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
-        profile = str(config.get_property("profile") or "") or "grbl-servo"
-        port = str(config.get_property("port") or "").strip()
-        if not port:
-            raise UserError(
-                "Give the plotter's port: a serial device such as /dev/ttyUSB0 or COM3, "
-                "socket://HOST:PORT, or fakegrbl:// to try it without a plotter.",
-                calling=True,
-            )
-        timeout = float(config.get_property("timeout"))
-        progress = GimpProgress("DHI Send to plotter")
-        doc, origin = document_for(
-            image, drawables, str(config.get_property("source")), client, progress, timeout
+@guarded("Send to plotter")
+def run_plot(procedure, run_mode, image, drawables, config, session: Session):
+    client = session.client = connect(config.get_property("endpoint"), run_mode)
+    require_op(client, "plot", "Send to plotter")
+    if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
+        procedure, config, PLOT, "DHI Send to plotter", ["source", "profile", "port"]
+    ):
+        return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
+    profile = str(config.get_property("profile") or "") or "grbl-servo"
+    port = str(config.get_property("port") or "").strip()
+    if not port:
+        raise UserError(
+            "Give the plotter's port: a serial device such as /dev/ttyUSB0 or COM3, "
+            "socket://HOST:PORT, or fakegrbl:// to try it without a plotter.",
+            calling=True,
         )
-        args = {"drawing": doc, "profile": profile, "port": port}
-        stats = "statistics unavailable"
-        if client.has("export"):
-            progress.span(0.9, 0.95, "planning the plot")
-            summary = client.call("export", {**args, "format": "gcode"}, timeout=timeout).result
-            stats = describe_stats(summary)
-        if run_mode == Gimp.RunMode.INTERACTIVE and not _ask_yes_no(
-            "Send this drawing to the plotter?",
-            f"{origin} on {port} with profile {profile}:\n{stats}.\n\nThe daemon streams "
-            "the plot; GIMP is free at once.",
-        ):
-            return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
-        progress.span(0.95, 1.0, "handing the job to the daemon")
-        job = hand_over_plot(client, args, progress)
-        Gimp.message(
-            f"DHI: plot {job} is running on {port} ({origin}; {stats}). The daemon streams "
-            f"it: follow it in the DHI applet (the daemon's plot_status, id {job})."
-        )
-        return _success(procedure, job, stats)
-    except UserError as exc:
-        return _error(procedure, str(exc), exc.calling)
-    except DaemonError as exc:
-        return _error(procedure, f"DHI Send to plotter failed: {exc.message}")
-    finally:
-        if progress is not None:
-            progress.end()
-        if client is not None:
-            client.close()  # the plot goes on in the daemon
+    timeout = float(config.get_property("timeout"))
+    progress = session.progress = GimpProgress("DHI Send to plotter")
+    doc, origin = document_for(
+        image, drawables, str(config.get_property("source")), client, progress, timeout
+    )
+    args = {"drawing": doc, "profile": profile, "port": port}
+    stats = "statistics unavailable"
+    if client.has("export"):
+        progress.span(0.9, 0.95, "planning the plot")
+        summary = client.call("export", {**args, "format": "gcode"}, timeout=timeout).result
+        stats = describe_stats(summary)
+    if run_mode == Gimp.RunMode.INTERACTIVE and not _ask_yes_no(
+        "Send this drawing to the plotter?",
+        f"{origin} on {port} with profile {profile}:\n{stats}.\n\nThe daemon streams "
+        "the plot; GIMP is free at once.",
+    ):
+        return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
+    progress.span(0.95, 1.0, "handing the job to the daemon")
+    job = hand_over_plot(client, args, progress)
+    Gimp.message(
+        f"DHI: plot {job} is running on {port} ({origin}; {stats}). The daemon streams "
+        f"it: follow it in the DHI applet (the daemon's plot_status, id {job})."
+    )
+    return _success(procedure, job, stats)
 
 
-def run_export(procedure, run_mode, image, drawables, config, _data):
-    client = None
-    progress = None
+@guarded("Export")
+def run_export(procedure, run_mode, image, drawables, config, session: Session):
+    client = session.client = connect(config.get_property("endpoint"), run_mode)
+    require_op(client, "export", "Export G-code / SVG")
+    if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
+        procedure,
+        config,
+        EXPORT,
+        "DHI Export G-code / SVG",
+        ["source", "format", "profile", "file"],
+    ):
+        return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
+    gfile = config.get_property("file")
+    if gfile is None or not gfile.get_path():
+        raise UserError("Choose a file to export to (a local .gcode or .svg path).", True)
+    path = gfile.get_path()
+    fmt = str(config.get_property("format"))
+    progress = session.progress = GimpProgress("DHI Export")
+    doc, origin = document_for(
+        image,
+        drawables,
+        str(config.get_property("source")),
+        client,
+        progress,
+        float(config.get_property("timeout")),
+    )
+    progress.span(0.9, 1.0, f"writing {fmt}")
+    args = {"drawing": doc, "format": fmt}
+    profile = str(config.get_property("profile") or "")
+    if profile:
+        args["profile"] = profile
+    reply = client.call("export", args, timeout=float(config.get_property("timeout")))
+    text = reply.result.get("text")
+    if not isinstance(text, str) or not text:
+        raise UserError("The daemon's export reply holds no text.")
     try:
-        client = connect(config.get_property("endpoint"), run_mode)
-        require_op(client, "export", "Export G-code / SVG")
-        if run_mode == Gimp.RunMode.INTERACTIVE and not _choose_dialog(
-            procedure,
-            config,
-            EXPORT,
-            "DHI Export G-code / SVG",
-            ["source", "format", "profile", "file"],
-        ):
-            return procedure.new_return_values(Gimp.PDBStatusType.CANCEL, GLib.Error())
-        gfile = config.get_property("file")
-        if gfile is None or not gfile.get_path():
-            raise UserError("Choose a file to export to (a local .gcode or .svg path).", True)
-        path = gfile.get_path()
-        fmt = str(config.get_property("format"))
-        progress = GimpProgress("DHI Export")
-        doc, origin = document_for(
-            image,
-            drawables,
-            str(config.get_property("source")),
-            client,
-            progress,
-            float(config.get_property("timeout")),
-        )
-        progress.span(0.9, 1.0, f"writing {fmt}")
-        args = {"drawing": doc, "format": fmt}
-        profile = str(config.get_property("profile") or "")
-        if profile:
-            args["profile"] = profile
-        reply = client.call("export", args, timeout=float(config.get_property("timeout")))
-        text = reply.result.get("text")
-        if not isinstance(text, str) or not text:
-            raise UserError("The daemon's export reply holds no text.")
-        try:
-            with open(path, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-        except OSError as exc:
-            raise UserError(f"Cannot write {path}: {exc.strerror or exc}") from None
-        stats = describe_stats(reply.result)
-        if run_mode == Gimp.RunMode.INTERACTIVE:
-            Gimp.message(f"DHI: wrote {path} from {origin} ({stats}).")
-        return _success(procedure, stats)
-    except UserError as exc:
-        return _error(procedure, str(exc), exc.calling)
-    except DaemonError as exc:
-        return _error(procedure, f"DHI Export failed: {exc.message}")
-    finally:
-        if progress is not None:
-            progress.end()
-        if client is not None:
-            client.close()
+        with open(path, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+    except OSError as exc:
+        raise UserError(f"Cannot write {path}: {exc.strerror or exc}") from None
+    stats = describe_stats(reply.result)
+    if run_mode == Gimp.RunMode.INTERACTIVE:
+        Gimp.message(f"DHI: wrote {path} from {origin} ({stats}).")
+    return _success(procedure, stats)
 
 
 def _add_source_arg(p: Gimp.Procedure) -> None:
