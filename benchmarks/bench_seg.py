@@ -4,7 +4,8 @@
 
 Both nets run through the same Segmenter path (BatchNorm folded, padding to the
 net's multiple, softmax, crop back); the baseline is the vanilla U-Net of Table
-3.1, (3 3 4 2) padded, at the same depth and base width as the shipped net.
+3.1, (3 3 4 2) padded, at the same depth and base width as the shipped net, both
+on eager torch. The shipped net also runs on ONNX Runtime (what the daemon uses).
 Target: <= 40 ms at 512² on 2 cores. The numbers are the best of --reps runs,
 since the machine is shared and the minimum is the least disturbed measurement.
 """
@@ -53,14 +54,24 @@ def main() -> None:
     spec = shipped.spec
     base = segmenter_for(vanilla_spec(width=spec.width, d=spec.d))
     rng = np.random.default_rng(0)
-    print(f"threads={args.threads}, best of {args.reps}")
-    print(f"{'size':>6} | {label + ' ms':>34} | {'vanilla ' + base.spec.name + ' ms':>30} | ratio")
-    print("-" * 90)
+    session = shipped.session
+    if session is None:
+        shipped.attach_onnx()
+        session = shipped.session
+    print(f"threads={args.threads}, best of {args.reps}; ONNX Runtime: {shipped.backend}")
+    print(
+        f"{'size':>6} | {label + ' torch ms':>30} | {'ORT ms':>7} | {'ORT/torch':>9} | "
+        f"{'vanilla ' + base.spec.name + ' ms':>26} | shipped/vanilla (torch)"
+    )
+    print("-" * 112)
     for n in (int(s) for s in args.sizes.split(",")):
         gray = rng.integers(200, 256, (n, n), dtype=np.uint8)
+        shipped.session = None
         a = best_ms(shipped, gray, args.reps)
+        shipped.session = session
+        o = best_ms(shipped, gray, args.reps) if session is not None else float("nan")
         b = best_ms(base, gray, args.reps)
-        print(f"{n:>5}² | {a:>34.1f} | {b:>30.1f} | {a / b:5.2f}x")
+        print(f"{n:>5}² | {a:>30.1f} | {o:>7.1f} | {o / a:>8.2f}x | {b:>26.1f} | {a / b:5.2f}x")
     print(
         f"parameters: {count_parameters(shipped.model):,} vs {count_parameters(base.model):,}; "
         "target: <= 40 ms at 512² on 2 cores"

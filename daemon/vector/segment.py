@@ -6,11 +6,16 @@ net is fully convolutional: the image is padded with blank paper to a size
 the net accepts and the result cropped back. Large images run in overlapping
 tiles so that memory stays bounded; each tile keeps a margin wider than the
 features that matter at its border, and only its centre is kept.
+
+The net runs on ONNX Runtime when it is installed (an ONNX copy is traced once per
+weights file and cached, see daemon/onnx_cache.py): 1.4-1.7x faster than eager torch
+on 2 CPU cores (benchmarks/bench_seg.py). DHI_SEG_BACKEND=torch keeps eager torch.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +30,7 @@ log = logging.getLogger("dhi.vector.segment")
 CLASSES = ("background", "edge", "vertex")
 TILE = 1024  # px; larger images run tile by tile
 TILE_MARGIN = 64  # px of context each tile keeps on every side
+THREADS = max(1, int(os.environ.get("DHI_SEG_THREADS", "2")))  # the target laptop: 2 cores
 
 
 class SegmentError(ValueError):
@@ -37,6 +43,8 @@ class Segmenter:
     spec: Any  # NetSpec
     card: dict[str, Any]
     name: str = "seg"
+    session: Any = None  # an ONNX Runtime session of the same net, when in use
+    backend: str = "torch"
 
     @classmethod
     def load(cls, name: str = "seg", weights_dir: Path | None = None) -> Segmenter:
@@ -55,8 +63,53 @@ class Segmenter:
         model.eval()
         fuse_batchnorm(model)
         sha = card.get("sha256")
-        record(ModelStatus(name, card.get("variant", "fp16"), sha, True, "", card))
-        return cls(model=model, spec=spec, card=card, name=name)
+        seg = cls(model=model, spec=spec, card=card, name=name)
+        seg.attach_onnx()
+        record(ModelStatus(name, card.get("variant", "fp16"), sha, True, "", seg.card))
+        return seg
+
+    def attach_onnx(self) -> None:
+        """Run on ONNX Runtime from now on, unless it is missing or DHI_SEG_BACKEND=torch."""
+        from daemon import onnx_cache
+
+        if onnx_cache.backend_wanted("DHI_SEG_BACKEND") != "onnx":
+            return
+        try:
+            path = onnx_cache.ensure_exported(
+                onnx_cache.cached_path(self.name, self.card.get("sha256")), self.export_onnx
+            )
+            self.session = onnx_cache.cpu_session(path, THREADS)
+            self.backend = "onnxruntime"
+        except Exception as exc:  # noqa: BLE001 - eager torch keeps serving
+            log.warning(
+                "segmentation model %s stays on torch: ONNX Runtime failed (%s)", self.name, exc
+            )
+        self.card = {**self.card, "backend": self.backend}
+
+    def export_onnx(self, path: Path) -> None:
+        import warnings
+
+        import torch
+
+        from daemon import onnx_cache
+
+        x = torch.ones(1, 1, self.spec.valid_size(64), self.spec.valid_size(64))
+        axes = {
+            "x": {0: "batch", 2: "height", 3: "width"},
+            "logits": {0: "batch", 2: "height", 3: "width"},
+        }
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notices
+            torch.onnx.export(
+                self.model,
+                (x,),
+                str(path),
+                input_names=["x"],
+                output_names=["logits"],
+                dynamic_axes=axes,
+                opset_version=onnx_cache.OPSET,
+                dynamo=False,
+            )
 
     def padded_shape(self, h: int, w: int) -> tuple[int, int]:
         return self.spec.valid_size(h), self.spec.valid_size(w)
@@ -72,7 +125,11 @@ class Segmenter:
         canvas[:h, :w] = gray
         with torch.inference_mode():
             x = image_to_tensor(torch.from_numpy(canvas))[None, None]
-            prob = torch.softmax(self.model(x), dim=1)[0, :, :h, :w]
+            if self.session is not None:
+                logits = torch.from_numpy(self.session.run(None, {"x": x.numpy()})[0])
+            else:
+                logits = self.model(x)
+            prob = torch.softmax(logits, dim=1)[0, :, :h, :w]
         return prob.numpy().astype(np.float32)
 
     def predict(self, gray: np.ndarray) -> np.ndarray:

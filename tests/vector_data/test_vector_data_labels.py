@@ -52,6 +52,32 @@ def test_corner_over_45_degrees_is_a_vertex_and_a_gentle_bend_is_not() -> None:
     assert len(v) == 2 and not near(v, 60, 100, 3.0)
 
 
+def test_an_end_on_another_stroke_is_a_t_junction_that_splits_it() -> None:
+    # A stem whose end stops 1.5 px short of a bar (their 2-px inks meet): one degree-3
+    # vertex at the stem's end, and the bar is split there into two edges.
+    bar = pts((10, 50), (90, 50))
+    stem = pts((50, 10), (50, 48.5))
+    v, edges, kinds = L.find_graph([bar, stem], pen_width=2.0)
+    assert len(v) == 4
+    t = int(np.argmin(np.hypot(*(v - [50, 48.5]).T)))
+    assert near(v, 50, 48.5, 1e-3) and kinds[t] == "cross"
+    assert sum(t in e for e in edges) == 3
+    # Stopping 6 px short leaves a visible gap: no junction, the bar stays one edge.
+    v, edges, _ = L.find_graph([bar, pts((50, 10), (50, 44))], pen_width=2.0)
+    assert len(v) == 4 and len(edges) == 2
+
+
+def test_stroke_ends_that_meet_are_one_vertex() -> None:
+    # Two strokes drawn to meet at a corner, ends 3.5 px apart at a 2-px pen: one vertex.
+    a, b = pts((10, 10), (50, 50)), pts((53.5, 50), (90, 10))
+    v, edges, _ = L.find_graph([a, b], pen_width=2.0)
+    assert len(v) == 3 and near(v, 51.75, 50, 1e-3)
+    assert len(edges) == 2
+    # 8 px apart they are two ends.
+    v, _, _ = L.find_graph([a, pts((58, 50), (90, 10))], pen_width=2.0)
+    assert len(v) == 4
+
+
 def test_grid_index_finds_the_same_pairs_as_brute_force() -> None:
     rng = np.random.default_rng(3)
     a = rng.uniform(0, 200, (60, 2))

@@ -57,6 +57,29 @@ def test_tiled_prediction_matches_whole_image_inside_tiles(
     assert np.abs(tiled - whole)[:, 8:-8, 8:-8].max() < 0.05
 
 
+def test_onnx_runtime_matches_eager_torch(
+    small: Segmenter, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    # The daemon runs the net on ONNX Runtime; its probabilities must be torch's.
+    monkeypatch.setenv("DHI_CACHE_DIR", str(tmp_path / "cache"))
+    small.session = None
+    small.attach_onnx()
+    assert small.backend == "onnxruntime" and small.session is not None
+    assert list((tmp_path / "cache").glob("segtest-*.onnx"))
+    gray = np.random.default_rng(1).integers(0, 256, (45, 70), dtype=np.uint8)
+    via_onnx = small.predict(gray)
+    session, small.session = small.session, None
+    np.testing.assert_allclose(via_onnx, small.predict(gray), atol=1e-5)
+    small.session = session
+
+
+def test_backend_torch_is_kept_when_asked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DHI_SEG_BACKEND", "torch")
+    write_weights(tmp_path, NetSpec(5, 3, 2, 1, width=4, max_width=8))
+    seg = Segmenter.load("segtest", weights_dir=tmp_path)
+    assert seg.backend == "torch" and seg.session is None
+
+
 def test_bad_images_are_refused_by_name(small: Segmenter) -> None:
     with pytest.raises(SegmentError, match="uint8"):
         small.predict(np.zeros((8, 8), np.float32))

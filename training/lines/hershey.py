@@ -1,7 +1,10 @@
 """Hershey single-stroke fonts (PyPI `Hershey-Fonts`) as line-drawing source.
 
 Only single-stroke faces are used: duplex and triplex faces trace each line
-twice, which would teach the net that a double line is one edge.
+twice, which would teach the net that a double line is one edge. The package's
+`cyrillic` (and `cyrilc_1`) faces are complex ones too (their "O" is three
+strokes, an outline and two inner arcs), so they are left out; no single-stroke
+Cyrillic face ships with it.
 A sample is a short run of 1-4 glyphs of one font, so glyphs touch and cross
 like letters in handwriting; every glyph in it comes from the sample's split.
 """
@@ -14,7 +17,7 @@ import numpy as np
 
 from training.lines.splits import check_split, split_of
 
-FONTS = ("futural", "rowmans", "scripts", "greek", "cyrillic")
+FONTS = ("futural", "rowmans", "scripts", "greek")
 
 
 @cache

@@ -184,6 +184,58 @@ def intersections(
     return out
 
 
+def touches(
+    strokes: list[np.ndarray], closed: list[bool], pen_width: float
+) -> list[tuple[int, float, int, float, np.ndarray]]:
+    """T-junctions: open-stroke ends that land on another stroke's ink without crossing it.
+
+    As (stroke of the end, its s, stroke touched, s there, foot point). An end counts when
+    it lies within a pen width of a segment (the two lines' ink then meets), that segment is
+    not next to the end along its own stroke, and the foot is not itself near an end of the
+    touched stroke (two ends that meet are one vertex already, merged by distance).
+    """
+    seg_a, seg_b, meta, s0 = _segments(strokes)
+    if len(seg_a) == 0:
+        return []
+    reach = max(1.0, pen_width)
+    d = seg_b - seg_a
+    length = np.linalg.norm(d, axis=1)
+    lo, hi = np.minimum(seg_a, seg_b) - reach, np.maximum(seg_a, seg_b) + reach
+    arc = [_arc_length(st) for st in strokes]
+    out = []
+    for k, st in enumerate(strokes):
+        if closed[k] or len(st) < 2:
+            continue
+        for s_end, end in ((0.0, st[0]), (float(arc[k][-1]), st[-1])):
+            end = end.astype(np.float64)
+            near = np.flatnonzero(np.all((end >= lo) & (end <= hi), axis=1))
+            if len(near) == 0:
+                continue
+            t = np.clip(
+                np.einsum("ij,ij->i", end - seg_a[near], d[near])
+                / np.maximum(length[near] ** 2, 1e-12),
+                0.0,
+                1.0,
+            )
+            foot = seg_a[near] + t[:, None] * d[near]
+            dist = np.linalg.norm(foot - end, axis=1)
+            s_foot = s0[near, 0] + t * length[near]
+            other = meta[near, 0]
+            # On its own stroke, only a part far along the stroke can be touched (a "6").
+            own_far = np.abs(s_foot - s_end) > 3.0 * reach
+            ok = (dist <= reach) & ((other != k) | own_far)
+            if not ok.any():
+                continue
+            best = near[ok][np.argmin(dist[ok])]
+            j = int(np.flatnonzero(near == best)[0])
+            touched = int(other[j])
+            total = float(arc[touched][-1])
+            if not closed[touched] and min(s_foot[j], total - s_foot[j]) <= reach:
+                continue
+            out.append((k, s_end, touched, float(s_foot[j]), foot[j]))
+    return out
+
+
 def find_graph(
     strokes: list[np.ndarray], pen_width: float
 ) -> tuple[np.ndarray, list[tuple[int, int]], list[str]]:
@@ -206,6 +258,15 @@ def find_graph(
         crossing_ids.append((len(cands), len(cands) + 1))
         cands.append(Candidate(xy, k1, s1, "cross"))
         cands.append(Candidate(xy, k2, s2, "cross"))
+    # A T-junction splits the touched stroke where the end lands: join the end's vertex to a
+    # new vertex on the touched stroke, so that both merge into one degree-3 junction.
+    ends = {(c.stroke, c.s): n for n, c in enumerate(cands) if c.kind == "end"}
+    for k1, s1, k2, s2, _foot in touches(strokes, closed, pen_width):
+        end_id = ends.get((k1, s1))
+        if end_id is None:
+            continue
+        crossing_ids.append((end_id, len(cands)))
+        cands.append(Candidate(cands[end_id].xy.copy(), k2, s2, "cross"))
     if not cands:
         return np.zeros((0, 2), np.float32), [], []
 
@@ -219,7 +280,14 @@ def find_graph(
             a = parent[a]
         return a
 
-    links = list(cKDTree(xy).query_pairs(disc_radius(pen_width)))
+    tree = cKDTree(xy)
+    links = list(tree.query_pairs(disc_radius(pen_width)))
+    # Stroke ends whose ink blobs touch are one vertex (two strokes drawn to meet at a
+    # corner rarely meet exactly): within a pen width plus the anti-aliasing margin.
+    is_end = np.array([c.kind == "end" for c in cands])
+    links += [
+        (a, b) for a, b in tree.query_pairs(pen_width + 2.0) if is_end[a] and is_end[b]
+    ]
     links += crossing_ids
     for a, b in links:
         ra, rb = root(a), root(b)

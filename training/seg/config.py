@@ -31,6 +31,9 @@ class RunConfig:
     checkpoint_minutes: float = 3.0
     log_every: int = 20
     val_every: int = 200
+    # Fine-tune: start a new run from this checkpoint's weights (and its class weights),
+    # with a fresh optimiser and schedule. Ignored when run.out already holds last.pt.
+    init_from: str = ""
 
 
 @dataclass
@@ -41,6 +44,9 @@ class DataConfig:
     epoch_size: int = 4096
     val_per_source: int = 16
     workers: int = 1
+    # Crops cut from each generated 256² drawing: drawing it costs about as much as a
+    # training step on one crop, so reusing it for several crops speeds training up.
+    crops_per_sample: int = 1
     freq_samples: int = 64  # samples used to estimate class frequencies (Eq. 3.2)
 
 

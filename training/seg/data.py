@@ -33,9 +33,9 @@ def check_sources(sources: Sequence[str]) -> tuple[str, ...]:
 
 
 def drawing_index(source: str, epoch: int, i: int, length: int) -> int:
-    """Kanji are a finite set and are revisited with new augmentation each epoch;
-    doodles and glyph runs are unbounded, so every epoch draws new ones."""
-    return i if source == "kanjivg" else epoch * length + i
+    """Every epoch draws new drawings; the finite kanji set wraps around (modulo its size),
+    so over enough epochs every training kanji is seen, each time with new augmentation."""
+    return epoch * length + i
 
 
 class LinesDataset(Dataset):
@@ -48,8 +48,11 @@ class LinesDataset(Dataset):
         crop: int | None = None,
         seed: int = 0,
         augment: bool = True,
+        crops_per_sample: int = 1,
     ) -> None:
         check_split(split)
+        if crops_per_sample < 1:
+            raise DataConfigError(f"crops_per_sample is {crops_per_sample}: it must be at least 1")
         if length < 1:
             raise DataConfigError(f"the {split} split has {length} samples: it needs at least 1")
         if crop is not None and not 16 <= crop <= size:
@@ -57,6 +60,8 @@ class LinesDataset(Dataset):
         self.split, self.length, self.sources = split, length, check_sources(sources)
         self.size, self.crop, self.seed, self.augment = size, crop, seed, augment
         self.epoch = 0
+        self.crops_per_sample = crops_per_sample
+        self._last: tuple[tuple[int, int], LineSample] | None = None  # per worker process
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -71,8 +76,15 @@ class LinesDataset(Dataset):
             source, self.split, index, self.size, augment=self.augment, seed=self.seed + self.epoch
         )
 
+    def _drawing(self, i: int) -> LineSample:
+        """Item i's drawing: items come in runs of crops_per_sample cut from one drawing."""
+        key = (self.epoch, i // self.crops_per_sample)
+        if self._last is None or self._last[0] != key:
+            self._last = (key, self.sample(key[1]))
+        return self._last[1]
+
     def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
-        s = self.sample(i)
+        s = self._drawing(i)
         image, labels = s.image, s.labels
         if self.crop is not None and self.crop < self.size:
             rng = np.random.default_rng(stable_seed("crop", self.split, self.epoch, i, self.seed))

@@ -41,11 +41,16 @@ class TrainingStopped(RuntimeError):
 
 
 class EpochSampler(Sampler[int]):
-    """A seeded permutation per epoch (or a DistributedSampler's shard), resumable mid-epoch."""
+    """A seeded permutation per epoch (or a DistributedSampler's shard), resumable mid-epoch.
 
-    def __init__(self, n: int, seed: int, distributed: bool) -> None:
-        self.n, self.seed, self.epoch, self.skip = n, seed, 0, 0
-        self.dist = DistributedSampler(range(n), shuffle=True, seed=seed) if distributed else None
+    Indices come in runs of `group` consecutive items, so that the crops cut from one
+    generated drawing (LinesDataset's crops_per_sample) reach the same worker back to back.
+    """
+
+    def __init__(self, n: int, seed: int, distributed: bool, group: int = 1) -> None:
+        self.n, self.seed, self.epoch, self.skip, self.group = n, seed, 0, 0, max(1, group)
+        groups = range(n // self.group)
+        self.dist = DistributedSampler(groups, shuffle=True, seed=seed) if distributed else None
 
     def set_epoch(self, epoch: int, skip: int = 0) -> None:
         self.epoch, self.skip = epoch, skip
@@ -54,9 +59,11 @@ class EpochSampler(Sampler[int]):
 
     def _order(self) -> list[int]:
         if self.dist is not None:
-            return list(self.dist)
-        g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
-        return torch.randperm(self.n, generator=g).tolist()
+            groups = list(self.dist)
+        else:
+            g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+            groups = torch.randperm(self.n // self.group, generator=g).tolist()
+        return [k * self.group + j for k in groups for j in range(self.group)]
 
     def __iter__(self) -> Iterator[int]:
         return iter(self._order()[self.skip :])
@@ -218,6 +225,20 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         omega = torch.tensor(ck["omega"])
         if main and not quiet:
             print(f"resuming {cfg.run.name} from {last_path} at step {step}", file=sys.stderr)
+    elif cfg.run.init_from:
+        try:
+            init = checkpoint.load(Path(cfg.run.init_from))
+        except checkpoint.CheckpointError as exc:
+            raise TrainingStopped(f"run.init_from: {exc}") from None
+        if NetSpec.from_json(init["spec"]) != cfg.net:
+            raise TrainingStopped(
+                f"run.init_from {cfg.run.init_from} holds {NetSpec.from_json(init['spec']).name}, "
+                f"but the config asks for {cfg.net.name}"
+            )
+        model.load_state_dict(init["model"])
+        omega = torch.tensor(init["omega"])
+        if main and not quiet:
+            print(f"fine-tuning {cfg.run.name} from {cfg.run.init_from}", file=sys.stderr)
     else:
         omega = estimate_omega(cfg)
     net = (
@@ -235,8 +256,9 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         cfg.data.size,
         cfg.data.crop,
         seed=cfg.run.seed,
+        crops_per_sample=cfg.data.crops_per_sample,
     )
-    sampler = EpochSampler(len(ds), cfg.run.seed, distributed)
+    sampler = EpochSampler(len(ds), cfg.run.seed, distributed, cfg.data.crops_per_sample)
     val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
 
     def payload() -> dict[str, Any]:
