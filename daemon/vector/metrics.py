@@ -201,7 +201,10 @@ def sample_gap(sample, beta: float) -> tuple[float, float] | None:  # noqa: ANN0
         return None
     lab = sample.labels
     p_edge, p_vertex = (lab == 1).astype(np.float32), (lab == 2).astype(np.float32)
-    radii = np.full(n, 0.5 * sample.pen_width + 2.0)  # the label generator's disc radius
+    # The label generator's disc radius; "mid" vertices on loops have no disc.
+    radii = np.array([0.0 if k == "mid" else 0.5 * sample.pen_width + 2.0 for k in sample.kinds])
+    if len(radii) != n:
+        radii = np.full(n, 0.5 * sample.pen_width + 2.0)
     eta, _ = edge_response(p_edge, p_vertex, sample.vertices, radii, all_pairs(n), beta)
     ordered = np.sort(eta)[::-1]
     tau_hat = float(ordered[min(m, len(ordered)) - 1])

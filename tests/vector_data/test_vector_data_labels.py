@@ -53,14 +53,14 @@ def test_corner_over_45_degrees_is_a_vertex_and_a_gentle_bend_is_not() -> None:
 
 
 def test_an_end_on_another_stroke_is_a_t_junction_that_splits_it() -> None:
-    # A stem whose end stops 1.5 px short of a bar (their 2-px inks meet): one degree-3
-    # vertex at the stem's end, and the bar is split there into two edges.
+    # A stem whose end stops 3 px short of a bar (their 2-px inks meet): one degree-3
+    # vertex on the bar at the stem's foot, and the bar is split there into two edges.
     bar = pts((10, 50), (90, 50))
-    stem = pts((50, 10), (50, 48.5))
+    stem = pts((50, 10), (50, 47))
     v, edges, kinds = L.find_graph([bar, stem], pen_width=2.0)
     assert len(v) == 4
-    t = int(np.argmin(np.hypot(*(v - [50, 48.5]).T)))
-    assert near(v, 50, 48.5, 1e-3) and kinds[t] == "cross"
+    t = int(np.argmin(np.hypot(*(v - [50, 50]).T)))
+    assert near(v, 50, 50, 1e-3) and kinds[t] == "cross"
     assert sum(t in e for e in edges) == 3
     # Stopping 6 px short leaves a visible gap: no junction, the bar stays one edge.
     v, edges, _ = L.find_graph([bar, pts((50, 10), (50, 44))], pen_width=2.0)
@@ -76,6 +76,24 @@ def test_stroke_ends_that_meet_are_one_vertex() -> None:
     # 8 px apart they are two ends.
     v, _, _ = L.find_graph([a, pts((58, 50), (90, 10))], pen_width=2.0)
     assert len(v) == 4
+
+
+def test_loops_and_double_edges_get_degree_two_mid_vertices() -> None:
+    # A "6": the stroke ends on itself, so its loop starts and ends at one junction.
+    t = np.linspace(0, 2 * np.pi, 60)
+    loop = np.stack([50 + 20 * np.cos(t), 60 + 20 * np.sin(t)], axis=1)
+    six = np.concatenate([pts((70, 10), (70, 58)), loop[1:]]).astype(np.float32)
+    v, edges, kinds = L.find_graph([six], pen_width=2.0)
+    deg = np.bincount(np.ravel(edges), minlength=len(v))
+    assert kinds.count("mid") == 2 and all(deg[k] == 2 for k in range(len(v)) if kinds[k] == "mid")
+    assert sorted(deg.tolist()) == [1, 2, 2, 3]  # the top end, two mids, the junction
+    # Two strokes joining the same two vertices: the second gets a mid vertex.
+    u = np.linspace(0, np.pi, 40)
+    a = pts((10, 10), (50, 10), (90, 10))
+    b = np.stack([50 - 40 * np.cos(u), 10 + 15 * np.sin(u)], axis=1).astype(np.float32)
+    v, edges, kinds = L.find_graph([a, b], pen_width=2.0)
+    assert kinds.count("mid") == 1 and len(edges) == 3
+    assert len(L.disc_vertices(v, kinds)) == len(v) - 1
 
 
 def test_grid_index_finds_the_same_pairs_as_brute_force() -> None:
@@ -109,7 +127,7 @@ def test_label_map_paints_discs_over_ink() -> None:
     s = make_sample("doodle", "train", 3, size=128, pen_width=2.0, augment=False)
     assert s.image.shape == s.labels.shape == (128, 128) and s.image.dtype == np.uint8
     assert set(np.unique(s.labels)) <= {0, 1, 2}
-    for x, y in s.vertices:
+    for x, y in L.disc_vertices(s.vertices, s.kinds):
         assert s.labels[int(round(y)), int(round(x))] == L.VERTEX
     # Ink is dark on white: labelled ink is darker than background.
     assert s.image[s.labels == 1].mean() < s.image[s.labels == 0].mean() - 100

@@ -190,14 +190,15 @@ def touches(
     """T-junctions: open-stroke ends that land on another stroke's ink without crossing it.
 
     As (stroke of the end, its s, stroke touched, s there, foot point). An end counts when
-    it lies within a pen width of a segment (the two lines' ink then meets), that segment is
+    it lies within a pen width (plus the anti-aliasing margin) of a segment (the two lines'
+    ink then meets), that segment is
     not next to the end along its own stroke, and the foot is not itself near an end of the
     touched stroke (two ends that meet are one vertex already, merged by distance).
     """
     seg_a, seg_b, meta, s0 = _segments(strokes)
     if len(seg_a) == 0:
         return []
-    reach = max(1.0, pen_width)
+    reach = pen_width + 2.0
     d = seg_b - seg_a
     length = np.linalg.norm(d, axis=1)
     lo, hi = np.minimum(seg_a, seg_b) - reach, np.maximum(seg_a, seg_b) + reach
@@ -258,15 +259,17 @@ def find_graph(
         crossing_ids.append((len(cands), len(cands) + 1))
         cands.append(Candidate(xy, k1, s1, "cross"))
         cands.append(Candidate(xy, k2, s2, "cross"))
-    # A T-junction splits the touched stroke where the end lands: join the end's vertex to a
-    # new vertex on the touched stroke, so that both merge into one degree-3 junction.
+    # A T-junction splits the touched stroke where the end lands: the end's vertex moves to
+    # the foot on the touched stroke (the junction is on that line, which the stem's end
+    # may stop short of) and joins a new vertex there: one degree-3 junction.
     ends = {(c.stroke, c.s): n for n, c in enumerate(cands) if c.kind == "end"}
-    for k1, s1, k2, s2, _foot in touches(strokes, closed, pen_width):
+    for k1, s1, k2, s2, foot in touches(strokes, closed, pen_width):
         end_id = ends.get((k1, s1))
         if end_id is None:
             continue
+        cands[end_id].xy = np.asarray(foot, np.float64)
         crossing_ids.append((end_id, len(cands)))
-        cands.append(Candidate(cands[end_id].xy.copy(), k2, s2, "cross"))
+        cands.append(Candidate(np.asarray(foot, np.float64), k2, s2, "cross"))
     if not cands:
         return np.zeros((0, 2), np.float32), [], []
 
@@ -285,9 +288,7 @@ def find_graph(
     # Stroke ends whose ink blobs touch are one vertex (two strokes drawn to meet at a
     # corner rarely meet exactly): within a pen width plus the anti-aliasing margin.
     is_end = np.array([c.kind == "end" for c in cands])
-    links += [
-        (a, b) for a, b in tree.query_pairs(pen_width + 2.0) if is_end[a] and is_end[b]
-    ]
+    links += [(a, b) for a, b in tree.query_pairs(pen_width + 2.0) if is_end[a] and is_end[b]]
     links += crossing_ids
     for a, b in links:
         ra, rb = root(a), root(b)
@@ -304,20 +305,49 @@ def find_graph(
         if rank[c.kind] > rank.get(kinds[v], 0):
             kinds[v] = c.kind
 
-    # Edges: consecutive vertices along each stroke (closed strokes wrap around).
+    # Edges: consecutive vertices along each stroke (closed strokes wrap around). A piece
+    # that returns to its start vertex (a loop) or doubles an existing edge gets degree-2
+    # "mid" vertices along it, so that the graph can say it: (u, u) is no edge, and the
+    # edge list is a set. Mid vertices are no corners: the label map paints no disc there.
     per_stroke: dict[int, list[tuple[float, int]]] = {}
     for c, v in zip(cands, label, strict=True):
         per_stroke.setdefault(c.stroke, []).append((c.s, int(v)))
+    points = [tuple(p) for p in vertices]
     edges: set[tuple[int, int]] = set()
+    shortest = 2.0 * disc_radius(pen_width)  # a piece inside one vertex blob is no edge
     for k, items in per_stroke.items():
         items.sort()
-        seq = [v for _, v in items]
-        if closed[k] and len(seq) > 1:
-            seq.append(seq[0])
-        for u, v in zip(seq[:-1], seq[1:], strict=True):
-            if u != v:
-                edges.add((min(u, v), max(u, v)))
-    return vertices.astype(np.float32), sorted(edges), kinds
+        st = strokes[k].astype(np.float64)
+        arc = _arc_length(st)
+        total = float(arc[-1])
+        if closed[k] and len(items) >= 1:
+            items.append((items[0][0] + total, items[0][1]))
+        for (su, u), (sv, v) in zip(items[:-1], items[1:], strict=True):
+            key = (min(u, v), max(u, v))
+            if u != v and key not in edges:
+                edges.add(key)
+                continue
+            if sv - su <= shortest:
+                continue
+            n_mid = 2 if u == v else 1
+            chain = [u]
+            for f in np.arange(1, n_mid + 1) / (n_mid + 1):
+                at = (su + f * (sv - su)) % total if total > 0 else 0.0
+                points.append(
+                    (float(np.interp(at, arc, st[:, 0])), float(np.interp(at, arc, st[:, 1])))
+                )
+                kinds.append("mid")
+                chain.append(len(points) - 1)
+            chain.append(v)
+            for a, b in zip(chain[:-1], chain[1:], strict=True):
+                edges.add((min(a, b), max(a, b)))
+    return np.asarray(points, np.float32).reshape(-1, 2), sorted(edges), kinds
+
+
+def disc_vertices(vertices: np.ndarray, kinds: list[str]) -> np.ndarray:
+    """The vertices that get a disc in the label map: all but the degree-2 "mid" ones."""
+    keep = np.array([k != "mid" for k in kinds], bool)
+    return np.asarray(vertices).reshape(-1, 2)[keep] if len(kinds) else np.zeros((0, 2), np.float32)
 
 
 def label_map(coverage: np.ndarray, vertices: np.ndarray, pen_width: float) -> np.ndarray:

@@ -7,7 +7,7 @@ The sample is a pure function of its arguments: the drawing is chosen by
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from training.lines.augment import (
     random_photometry,
     shade,
 )
-from training.lines.labels import find_graph, label_map
+from training.lines.labels import disc_vertices, find_graph, label_map
 from training.lines.normalise import fit_inside, normalise
 from training.lines.rasterise import coverage, width_profile
 from training.lines.splits import check_split, stable_seed
@@ -39,6 +39,8 @@ class LineSample:
     pen_width: float
     source: str = ""
     drawing_id: str = ""
+    # per vertex: "end", "corner", "cross", or "mid" (degree 2 on a loop: no disc painted)
+    kinds: list[str] = field(default_factory=list)
 
 
 class SampleError(ValueError):
@@ -90,8 +92,8 @@ def make_sample(
     cover = coverage(strokes, size, widths)
     photo = random_photometry(rng) if augment else CLEAN
     image = shade(cover, photo, rng)
-    vertices, edges, _ = find_graph(strokes, width)
-    labels = label_map(cover, vertices, width)
+    vertices, edges, kinds = find_graph(strokes, width)
+    labels = label_map(cover, disc_vertices(vertices, kinds), width)
     return LineSample(
         image=image,
         labels=labels,
@@ -101,4 +103,5 @@ def make_sample(
         pen_width=width,
         source=source,
         drawing_id=drawing_id,
+        kinds=kinds,
     )
