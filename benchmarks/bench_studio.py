@@ -1,29 +1,40 @@
 """Studio mode under load: throughput and latency with batching off vs on, and CURVE cost.
 
-1. `bench_net` (the fixed 4-layer CNN, run in a worker process) on 128x128 images from 1, 4,
-   16 and 32 concurrent clients, each a closed loop of requests: requests/s, p50 and p99
-   latency. Two daemons in the same run, one after the other: `--max-batch 1` (batching off,
-   the baseline) and `--max-batch 8 --max-wait-ms 5` (on). CPU, `--device cpu`.
-2. A 1024x1024 RGBA image round trip (`echo`) through a plain-TCP daemon and a CURVE daemon
-   on loopback, interleaved; the target is CURVE <= 1.3x plain.
+1. **Batching**, two daemons in the same run, one after the other, each with one worker
+   process on the CPU (`--device cpu`): `--max-batch 1` (off, the baseline) and
+   `--max-batch 8 --max-wait-ms 5` (on). Closed-loop clients (each sends its next request
+   when the last one is answered); requests/s, p50 and p99 latency, the mean batch size:
+   - `hatch`, the real op with the shipped model, on 256x256 contour drawings from 1, 4 and
+     16 clients (each request its own seed);
+   - `bench_net` (a fixed 4-layer CNN) on 128x128 images from 1, 4, 16 and 32 clients.
+2. **CURVE**, a plain-TCP daemon and a CURVE daemon on loopback, measured interleaved:
+   - transport only: a 1024x1024 RGBA image round trip through `echo` (4 MiB each way);
+   - end to end: a real `hatch` request on a 1024x1024 RGBA canvas (4 MiB in, a 4 MiB
+     RGBA layer out), which is what an artist's GIMP sends;
+   and, for scale, the raw XSalsa20-Poly1305 throughput of the libsodium that pyzmq's
+   libzmq uses, which bounds what CurveZMQ can cost (docs/studio.md, "CURVE overhead").
 
     python benchmarks/bench_studio.py [--full] [--only batching|curve]
 
-CURVE encrypts every byte (XSalsa20-Poly1305, in libzmq's I/O threads), so for a 4 MiB
-payload the ratio is bound by the CPU's crypto throughput, not by DHI; the table also gives
-the absolute cost in milliseconds, to set against a hatching job's compute.
+The target for CURVE is <= 1.3x plain; both ratios are printed as measured.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import glob
+import os
 import statistics
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -34,23 +45,49 @@ from daemon_harness import start_daemon, stop_daemon  # noqa: E402
 
 from daemon import security  # noqa: E402
 from daemon.client import Client  # noqa: E402
+from daemon.weights import WEIGHTS_DIR  # noqa: E402
 
-LEVELS = (1, 4, 16, 32)
+NET_LEVELS = (1, 4, 16, 32)
+HATCH_LEVELS = (1, 4, 16)
+LIGHT = {"azimuth": 135.0, "elevation": 40.0}
+
+# (seed) -> (op, args, buffers)
+Request = Callable[[int], tuple[str, dict[str, Any], list[tuple[str, np.ndarray]]]]
 
 
-def wait_worker(endpoint: str, timeout: float = 300) -> None:
+def wait_worker(endpoint: str, timeout: float = 300, client: Client | None = None) -> None:
     deadline = time.monotonic() + timeout
-    with Client(endpoint) as c:
+    c = client or Client(endpoint)
+    try:
         while time.monotonic() < deadline:
             workers = c.stats()["workers"]
             if workers and workers[0]["ready"]:
                 return
             time.sleep(0.2)
+    finally:
+        if client is None:
+            c.close()
     raise RuntimeError("the worker process did not come up")
 
 
-def load(endpoint: str, clients: int, per_client: int, img: np.ndarray) -> dict[str, float]:
+def drawing(h: int, w: int, rgba: bool = False) -> np.ndarray:
+    """A contour drawing: a box on a ground line with a circle; grey, or black lines on a
+    transparent RGBA layer (as the GIMP plug-in sends a line layer)."""
+    grey = np.full((h, w), 255, np.uint8)
+    t = max(2, h // 128)
+    cv2.rectangle(grey, (w // 3, h // 3), (2 * w // 3, 2 * h // 3), 0, t)
+    cv2.circle(grey, (w // 2, h // 4), h // 10, 0, t)
+    cv2.line(grey, (w // 8, 2 * h // 3), (7 * w // 8, 2 * h // 3), 0, t)
+    if not rgba:
+        return grey[:, :, None]
+    out = np.zeros((h, w, 4), np.uint8)
+    out[:, :, 3] = 255 - grey
+    return out
+
+
+def load(endpoint: str, clients: int, per_client: int, request: Request) -> dict[str, Any]:
     latencies: list[float] = []
+    batches: list[int] = []
     lock = threading.Lock()
     go = threading.Barrier(clients)
 
@@ -59,10 +96,12 @@ def load(endpoint: str, clients: int, per_client: int, img: np.ndarray) -> dict[
             c.ensure_connected()
             go.wait()
             for i in range(per_client):
+                op, args, buffers = request(k * 1000 + i)
                 t0 = time.perf_counter()
-                c.call("bench_net", {"seed": k * 1000 + i}, [("image", img)], busy_retries=1000)
+                r = c.call(op, args, buffers, busy_retries=1000)
                 with lock:
                     latencies.append(time.perf_counter() - t0)
+                    batches.append(int(r.result.get("batch", 1)))
 
     threads = [threading.Thread(target=artist, args=(k,)) for k in range(clients)]
     t0 = time.perf_counter()
@@ -70,90 +109,207 @@ def load(endpoint: str, clients: int, per_client: int, img: np.ndarray) -> dict[
         t.start()
     for t in threads:
         t.join()
-    wall = time.perf_counter() - t0
-    p50, p99 = np.percentile(np.asarray(latencies) * 1000, [50, 99])
-    return {"rps": len(latencies) / wall, "p50": p50, "p99": p99, "n": len(latencies)}
+    return {
+        "wall": time.perf_counter() - t0,
+        "n": len(latencies),
+        "latencies": np.asarray(latencies),
+        "batches": np.asarray(batches),
+    }
+
+
+def table(title: str, levels: tuple[int, ...], off: dict, on: dict) -> None:
+    print(f"\n{title}")
+    print(
+        f"{'clients':<9}{'off req/s':>10}{'p50 ms':>9}{'p99 ms':>9}"
+        f"{'on req/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'batch':>7}{'on/off':>8}"
+    )
+    for k in levels:
+        a, b = off[k], on[k]
+        print(
+            f"{k:<9}{a['rps']:>10.1f}{a['p50']:>9.1f}{a['p99']:>9.1f}"
+            f"{b['rps']:>10.1f}{b['p50']:>9.1f}{b['p99']:>9.1f}{b['batch']:>7.2f}"
+            f"{b['rps'] / a['rps']:>7.2f}x"
+        )
+
+
+def pooled(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """Several load runs of one setting as one: total requests over total time."""
+    lat = np.concatenate([r["latencies"] for r in runs]) * 1000
+    p50, p99 = np.percentile(lat, [50, 99])
+    return {
+        "rps": sum(r["n"] for r in runs) / sum(r["wall"] for r in runs),
+        "p50": p50,
+        "p99": p99,
+        "batch": float(np.mean(np.concatenate([r["batches"] for r in runs]))),
+    }
 
 
 def batching(tmp: Path, quick: bool) -> None:
-    img = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
-    total = 24 if quick else 96  # requests per level
-    results: dict[str, dict[int, dict[str, float]]] = {}
-    for label, extra in (
-        ("off", ("--max-batch", "1")),
-        ("on", ("--max-batch", "8", "--max-wait-ms", "5")),
-    ):
-        d = start_daemon(
-            tmp,
-            *("--procs", "1", "--device", "cpu", *extra),
-            *("--max-jobs-per-client", "8", "--max-jobs-total", "64"),
-        )
-        try:
+    net_img = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
+    canvas = drawing(256, 256)
+    have_hatch = (WEIGHTS_DIR / "hatch_dm.pt").exists()
+
+    def net(seed: int):
+        return "bench_net", {"seed": seed}, [("image", net_img)]
+
+    def hatch(seed: int):
+        return "hatch", {**LIGHT, "seed": seed % 100_000}, [("image", canvas)]
+
+    net_total = 16 if quick else 64  # requests per level and setting, in two halves
+    hatch_total = 16 if quick else 64
+    common = ("--procs", "1", "--device", "cpu", "--max-jobs-per-client", "8")
+    daemons = {
+        "off": start_daemon(tmp, *common, "--max-batch", "1", "--max-jobs-total", "64"),
+        "on": start_daemon(
+            tmp, *common, "--max-batch", "8", "--max-wait-ms", "5", "--max-jobs-total", "64"
+        ),
+    }
+    cases: list[tuple[str, Request, tuple[int, ...], int]] = []
+    if have_hatch:
+        cases.append(("hatch", hatch, HATCH_LEVELS, hatch_total))
+    cases.append(("net", net, NET_LEVELS, net_total))
+    results: dict[str, dict[str, dict[int, dict[str, float]]]] = {"off": {}, "on": {}}
+    try:
+        for d in daemons.values():
             wait_worker(d.endpoint)
-            load(d.endpoint, 2, 4, img)  # warm-up
-            results[label] = {k: load(d.endpoint, k, max(2, total // k), img) for k in LEVELS}
-            with Client(d.endpoint) as c:
-                mean_batch = c.stats()["ops"]["bench_net"]["mean_batch"]
-            results[label]["mean_batch"] = mean_batch  # type: ignore[assignment]
-        finally:
+        for name, request, levels, total in cases:
+            for d in daemons.values():
+                load(d.endpoint, 2, 2, request)  # warm-up (ONNX session, allocations)
+            for k in levels:
+                per = max(1, total // k // 2)
+                runs: dict[str, list[dict[str, Any]]] = {"off": [], "on": []}
+                # ABBA: the machine's other load drifts; both settings see it alike.
+                for label in ("off", "on", "on", "off"):
+                    runs[label].append(load(daemons[label].endpoint, k, per, request))
+                for label in runs:
+                    results[label].setdefault(name, {})[k] = pooled(runs[label])
+    finally:
+        for d in daemons.values():
             stop_daemon(d)
-    print("bench_net 128x128 (4-layer CNN, 1 worker process, CPU), closed-loop clients")
-    print(
-        f"{'clients':<9}{'off req/s':>10}{'p50 ms':>9}{'p99 ms':>9}"
-        f"{'on req/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'on/off':>8}"
-    )
-    for k in LEVELS:
-        off, on = results["off"][k], results["on"][k]
-        print(
-            f"{k:<9}{off['rps']:>10.1f}{off['p50']:>9.1f}{off['p99']:>9.1f}"
-            f"{on['rps']:>10.1f}{on['p50']:>9.1f}{on['p99']:>9.1f}{on['rps'] / off['rps']:>7.2f}x"
+    if have_hatch:
+        table(
+            "hatch, 256x256 contour -> 128 px working frame (shipped hatch_dm), "
+            "1 worker process, CPU",
+            HATCH_LEVELS,
+            results["off"]["hatch"],
+            results["on"]["hatch"],
         )
-    print(f"mean batch size with batching on: {results['on']['mean_batch']}")
+    else:
+        print("\nhatch: skipped, daemon/weights/hatch_dm.pt is not built")
+    table(
+        "bench_net 128x128 (4-layer CNN), 1 worker process, CPU",
+        NET_LEVELS,
+        results["off"]["net"],
+        results["on"]["net"],
+    )
+    print(
+        "(off: --max-batch 1; on: --max-batch 8 --max-wait-ms 5; batch: mean requests per "
+        "forward pass with batching on; closed-loop clients, runs interleaved off/on/on/off)"
+    )
 
 
-def median_ms(fn, n: int) -> float:
-    for _ in range(2):
-        fn()
+def sodium_mb_s(size: int = 4 << 20) -> tuple[str, float] | None:
+    """Raw crypto_box (XSalsa20-Poly1305) throughput of the libsodium bundled with pyzmq's
+    libzmq, which does CurveZMQ's per-message encryption; None where it cannot be found."""
+    import zmq
+
+    libs = glob.glob(os.path.join(os.path.dirname(zmq.__file__), "..", "pyzmq.libs", "libsod*"))
+    if not libs:
+        return None
+    try:
+        lib = ctypes.CDLL(libs[0])
+        lib.sodium_init()
+        lib.sodium_version_string.restype = ctypes.c_char_p
+        fn = lib.crypto_box_easy_afternm
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_ulonglong] + [ctypes.c_void_p] * 2
+    key, nonce = ctypes.create_string_buffer(32), ctypes.create_string_buffer(24)
+    msg, box = ctypes.create_string_buffer(size), ctypes.create_string_buffer(size + 16)
     times = []
-    for _ in range(n):
+    for _ in range(8):
         t0 = time.perf_counter()
-        fn()
+        fn(box, msg, size, nonce, key)
         times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+    return lib.sodium_version_string().decode(), size / min(times) / 1e6
 
 
 def curve(tmp: Path, quick: bool) -> None:
+    import zmq
+
     img = np.random.default_rng(0).integers(0, 255, (1024, 1024, 4), dtype=np.uint8)
+    canvas = drawing(1024, 1024, rgba=True)
+    have_hatch = (WEIGHTS_DIR / "hatch_dm.pt").exists()
     curve_dir = tmp / "curve"
     security.new_keypair(curve_dir, "server")
     pub, sec = security.new_keypair(tmp / "client", "bench")
     security.authorise(pub, curve_dir)
-    plain = start_daemon(tmp, "--procs", "0")
-    secure = start_daemon(tmp, "--procs", "0", "--curve-dir", str(curve_dir))
+    plain = start_daemon(tmp, "--procs", "1")
+    secure = start_daemon(tmp, "--procs", "1", "--curve-dir", str(curve_dir))
     try:
-        a = Client(plain.endpoint)
-        b = Client(secure.endpoint, server_key=str(curve_dir / "server.key"), client_key=str(sec))
-        a.ensure_connected()
-        b.ensure_connected()
+        a = Client(plain.endpoint, timeout=300)
+        b = Client(
+            secure.endpoint, timeout=300, server_key=str(curve_dir / "server.key"), client_key=sec
+        )
+        wait_worker(plain.endpoint, client=a)
+        wait_worker(secure.endpoint, client=b)
 
-        def rt(c: Client):
+        def echo(c: Client) -> Callable[[], None]:
             def go() -> None:
                 assert c.call("echo", {}, [("image", img)]).buffers["image"].shape == img.shape
 
             return go
 
-        n = 8 if quick else 20
-        plain_ms, curve_ms = [], []
-        for _ in range(4):  # interleaved, so load from elsewhere hits both alike
-            plain_ms.append(median_ms(rt(a), n // 4 + 1))
-            curve_ms.append(median_ms(rt(b), n // 4 + 1))
-        p, s = statistics.median(plain_ms), statistics.median(curve_ms)
-        print("\n1024x1024 RGBA round trip (4 MiB each way) through the daemon, loopback")
-        print(f"{'transport':<26}{'ms':>10}{'ratio':>10}{'+ms':>10}")
-        print(f"{'plain TCP (NULL)':<26}{p:>10.2f}{1.0:>10.2f}{0.0:>10.2f}")
-        print(f"{'CURVE (CurveZMQ)':<26}{s:>10.2f}{s / p:>10.2f}{s - p:>10.2f}   (target <= 1.3)")
-        mb = 2 * img.nbytes / 1e6
-        print(f"CURVE throughput: {mb / (s / 1e3):.0f} MB/s of payload (both directions)")
+        def hatch(c: Client) -> Callable[[], None]:
+            def go() -> None:
+                r = c.call("hatch", {**LIGHT, "seed": 3}, [("image", canvas)])
+                assert r.buffers["layer"].shape == (1024, 1024, 4)
+
+            return go
+
+        cases = [("echo", echo, 24 if quick else 60)]
+        if have_hatch:
+            cases.append(("hatch", hatch, 10 if quick else 30))
+        rows: dict[str, tuple[float, float]] = {}
+        for name, make, rounds in cases:
+            go_plain, go_curve = make(a), make(b)
+            go_plain()  # warm-up: connection, worker, ONNX session
+            go_curve()
+            times: dict[str, list[float]] = {"plain": [], "curve": []}
+            for _ in range(rounds):  # alternating, so load from elsewhere hits both alike
+                for label, go in (("plain", go_plain), ("curve", go_curve)):
+                    t0 = time.perf_counter()
+                    go()
+                    times[label].append(1000 * (time.perf_counter() - t0))
+            rows[name] = (statistics.median(times["plain"]), statistics.median(times["curve"]))
+        print(
+            "\nCURVE vs plain TCP on loopback, 1024x1024 RGBA (4 MiB each way), "
+            f"libzmq {zmq.zmq_version()} (pyzmq {zmq.__version__}), medians"
+        )
+        print(f"{'request':<36}{'plain ms':>10}{'CURVE ms':>10}{'ratio':>8}{'+ms':>9}")
+        labels = {
+            "echo": "echo (transport only)",
+            "hatch": "hatch 1024x1024 canvas (end to end)",
+        }
+        for name, (p, s) in rows.items():
+            print(f"{labels[name]:<36}{p:>10.2f}{s:>10.2f}{s / p:>7.2f}x{s - p:>9.2f}")
+        if "hatch" in rows:
+            extra = rows["echo"][1] - rows["echo"][0]
+            print(
+                f"(the echo's CURVE cost, {extra:.1f} ms, on this hatch would make it "
+                f"{1 + extra / rows['hatch'][0]:.2f}x)"
+            )
+        print("target: <= 1.30x")
+        probe = sodium_mb_s()
+        if probe is not None:
+            version, mbs = probe
+            floor = 4 * img.nbytes / 1e6 / mbs * 1e3  # encrypt + decrypt, both directions
+            print(
+                f"libsodium {version} crypto_box: {mbs:.0f} MB/s on one core here, so "
+                f"CurveZMQ needs >= {floor:.1f} ms of crypto per 4 MiB round trip"
+            )
+        if not have_hatch:
+            print("hatch: skipped, daemon/weights/hatch_dm.pt is not built")
         a.close()
         b.close()
     finally:
@@ -167,10 +323,12 @@ def main() -> None:
     ap.add_argument("--only", choices=["batching", "curve"], default=None)
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="dhi-bench-studio-"))
+    t0 = time.perf_counter()
     if args.only in (None, "batching"):
         batching(tmp, not args.full)
     if args.only in (None, "curve"):
         curve(tmp, not args.full)
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
 
 
 if __name__ == "__main__":

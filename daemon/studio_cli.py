@@ -11,6 +11,12 @@ from typing import Any
 
 from daemon import security
 
+# On a GPU a forward pass of 8 costs little more than one of 1. On a CPU the hatching
+# generator is compute-bound (ONNX Runtime: 15.6 ms per 128-px sample alone, 14.0 in a
+# batch of 8), so waiting for batch-mates and answering them in lock-step costs more than
+# it saves: batching is off there unless asked for.
+DEFAULT_GPU_BATCH = 8
+
 
 def add_serve_args(p: argparse.ArgumentParser) -> None:
     """Options added to the `dhi serve` parser (daemon/cli.py)."""
@@ -35,7 +41,11 @@ def add_serve_args(p: argparse.ArgumentParser) -> None:
         "0 runs them in the daemon's threads)",
     )
     g.add_argument(
-        "--max-batch", type=int, default=8, help="largest batch of compatible requests (1: off)"
+        "--max-batch",
+        type=int,
+        default=None,
+        help="largest batch of compatible requests (1: off); default 8 on CUDA, 1 on the CPU, "
+        "where a batched forward pass saves almost nothing (docs/studio.md)",
     )
     g.add_argument(
         "--max-wait-ms",
@@ -78,11 +88,14 @@ def serve_options(args: argparse.Namespace) -> Any:
         dev = resolve(args.device)
     except DeviceError as exc:
         fail(str(exc))
+    max_batch = args.max_batch
+    if max_batch is None:  # measured: benchmarks/bench_studio.py, docs/studio.md
+        max_batch = DEFAULT_GPU_BATCH if dev.startswith("cuda") else 1
     return StudioOptions(
         device=dev,
         curve_dir=args.curve_dir,
         procs=args.procs,
-        max_batch=args.max_batch,
+        max_batch=max_batch,
         max_wait_ms=args.max_wait_ms,
         worker_memory_mb=max(0, args.worker_memory_mb),
         log_level=args.log_level,

@@ -20,7 +20,7 @@ import copy
 import math
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import torch
 
+from daemon import device
 from daemon.models.hatch_nets import (
     MASKS,
     HatchNetConfig,
@@ -162,6 +163,8 @@ class HatchModel:
         self.backend = "torch"
         self.backend_note = ""
         self._lock = threading.Lock()  # noise masks live on the modules during a call
+        self._device = "cpu"  # the daemon device `gen` was last moved for
+        self._where, self._dtype = "cpu", torch.float32  # where `gen` is now
 
     @classmethod
     def from_state(cls, state: dict[str, Any], card: dict[str, Any]) -> HatchModel:
@@ -179,37 +182,76 @@ class HatchModel:
     def has_masks(self) -> bool:
         return self.cfg.variant != "dm"
 
+    def to_device(self, where: str, dtype: torch.dtype) -> None:
+        """Move the eager generator to a device and dtype; its inputs and dropout masks
+        follow, and its outputs come back as fp32 numpy (what the rest of the pipeline uses)."""
+        self.gen.to(device=torch.device(where), dtype=dtype).eval()
+        self._where, self._dtype = where, dtype
+        if where != "cpu" or dtype != torch.float32:
+            self.backend = f"torch-{where}-{'fp16' if dtype == torch.float16 else str(dtype)}"
+
+    def _on_device(self) -> None:
+        """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA. Lazy, so a
+        daemon whose models run in worker processes never claims GPU memory itself."""
+        want = device.current()
+        if self._device != want:
+            self.to_device(want, device.dtype())
+            self._device = want
+
+    def _noise(
+        self, b: int, h: int, w: int, seed: int | Sequence[int | None] | None
+    ) -> list[np.ndarray] | None:
+        """Dropout keep-masks at padded size h x w. One int seeds the whole batch (the tiles
+        of one canvas); a sequence gives each sample its own seed, so a batch of requests
+        gets exactly the noise each would get alone (None entries: no noise); None: off."""
+        if seed is None:
+            return None
+        if isinstance(seed, int):
+            return make_noise(self.gen, b, h, w, seed)
+        if len(seed) != b:
+            raise ValueError(f"{len(seed)} seeds for a batch of {b}")
+        layers = noise_layers(self.gen)
+        parts = [
+            make_noise(self.gen, 1, h, w, s)
+            if s is not None
+            else [np.ones((1, c, h // f, w // f), np.float32) for _, c, f in layers]
+            for s in seed
+        ]
+        return [np.concatenate(ms, axis=0) for ms in zip(*parts, strict=True)]
+
     @torch.no_grad()
     def run(
-        self, cnt: np.ndarray, ill: np.ndarray, tex: np.ndarray, seed: int | None
+        self,
+        cnt: np.ndarray,
+        ill: np.ndarray,
+        tex: np.ndarray,
+        seed: int | Sequence[int | None] | None,
     ) -> dict[str, np.ndarray]:
         """Batched arrays in [-1, 1]: cnt, ill (B,1,H,W), tex (B,4,H,W) -> outputs (B,C,H,W).
 
-        `seed` None: no dropout noise (the mean prediction); an int: seeded noise.
+        `seed` None: no dropout noise (the mean prediction); an int: seeded noise for the
+        batch; a sequence of B seeds: each sample's own noise (see `_noise`).
         """
         padded = [pad_unit(a, self.cfg.multiple) for a in (cnt, ill, tex)]
         arrays = [p[0] for p in padded]
         y0, y1, x0, x1 = padded[0][1]
         b, _, h, w = arrays[0].shape
+        masks = self._noise(b, h, w, seed)
         if self.onnx is not None:
-            if seed is None:
-                noise = [
+            if masks is None:
+                masks = [
                     np.ones((b, c, h // f, w // f), np.float32)
                     for _, c, f in noise_layers(self.gen)
                 ]
-            else:
-                noise = make_noise(self.gen, b, h, w, seed)
-            out = self.onnx.run(arrays, noise)
+            out = self.onnx.run(arrays, masks)
         else:
-            masks = None if seed is None else make_noise(self.gen, b, h, w, seed)
-            with (
-                self._lock,
-                noise_masks(
-                    self.gen, None if masks is None else [torch.from_numpy(m) for m in masks]
-                ),
-            ):
-                res = self.gen(*(torch.from_numpy(a) for a in arrays))
-            out = {k: v.numpy() for k, v in res.items()}
+            with self._lock:
+                self._on_device()
+                dev, dt = torch.device(self._where), self._dtype
+                noise = None if masks is None else [torch.from_numpy(m).to(dev, dt) for m in masks]
+                with noise_masks(self.gen, noise):
+                    res = self.gen(*(torch.from_numpy(a).to(dev, dt) for a in arrays))
+                out = {k: v.float().cpu().numpy() for k, v in res.items()}
         return {k: v[:, :, y0:y1, x0:x1] for k, v in out.items()}
 
 
@@ -400,6 +442,173 @@ def infer_working(
 # ---- the whole pipeline -------------------------------------------------------------------
 
 
+@dataclass
+class Prepared:
+    """A canvas brought into the training framing (steps 1-2), ready for inference."""
+
+    grey: np.ndarray  # the canvas, H x W uint8 grey on white
+    ink: np.ndarray  # its ink coverage, H x W float
+    bbox: tuple[int, int, int, int]
+    frame: Frame
+    res: int  # working pixels per frame side
+    tile: int  # model pixels per tile side (res when one pass covers the frame)
+    cnt: np.ndarray  # (res, res) uint8: the framed contour
+    ill: np.ndarray  # (tile, tile) uint8: the illumination hint
+    tex: np.ndarray  # (4, res, res) uint8: the texture window
+    full_texture: np.ndarray  # (4, h, w) uint8 as given (TAM rendering at canvas size)
+    rng: np.random.Generator  # the seed's generator, shared by windowing and rendering
+    seed: int | None
+    keep_lines: bool
+    want_masks: bool
+    texture_scale: float | None
+
+    @property
+    def single_pass(self) -> bool:
+        """One forward pass covers the frame (the default working size): batchable."""
+        return self.res <= self.tile
+
+
+def prepare_canvas(
+    model: HatchModel,
+    grey: np.ndarray,
+    hint: Callable[[int], np.ndarray],
+    texture: np.ndarray,
+    seed: int | None = 0,
+    resolution: int | None = None,
+    keep_lines: bool = False,
+    want_masks: bool = False,
+    texture_scale: float | None = None,
+) -> Prepared | HatchResult:
+    """Steps 1-2 of `hatch_canvas`; an empty canvas is answered at once (a HatchResult)."""
+    if grey.ndim != 2 or grey.dtype != np.uint8:
+        raise HatchInputError(f"contour must be H x W uint8 grey, got {grey.shape} {grey.dtype}")
+    h, w = grey.shape
+    if want_masks and not model.has_masks:
+        raise HatchInputError(
+            f'variant "{model.cfg.variant}" predicts no illumination masks; use "sp" or "se"'
+        )
+    ink = ink_of(grey)
+    bbox = ink_bbox(ink)
+    if bbox is None:
+        return HatchResult(
+            np.zeros((h, w, 4), np.uint8),
+            np.full((h, w), 255, np.uint8),
+            info={"empty": True, "bbox": None},
+        )
+    res = int(resolution or model.size)
+    if not 32 <= res <= MAX_WORKING:
+        raise HatchInputError(f"resolution must be in [32, {MAX_WORKING}], got {res}")
+    frame = frame_for(bbox, model.framing)
+    rng = np.random.default_rng(None if seed is None else seed)
+    cnt = normalise_lines(resize(frame.cut(grey), res))
+    tile = min(res, model.size)
+    ill = hint(tile)
+    if ill.shape != (tile, tile):
+        ill = resize(ill, tile)
+    if texture.ndim != 3 or texture.shape[0] != 4:
+        raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {texture.shape}")
+    scaled = scale_texture(texture, model.size / TAM_REFERENCE_SIZE)
+    tex = texture_window(scaled, res, res, rng)
+    return Prepared(
+        grey=grey,
+        ink=ink,
+        bbox=bbox,
+        frame=frame,
+        res=res,
+        tile=tile,
+        cnt=cnt,
+        ill=ill,
+        tex=tex,
+        full_texture=texture,
+        rng=rng,
+        seed=seed,
+        keep_lines=keep_lines,
+        want_masks=want_masks,
+        texture_scale=texture_scale,
+    )
+
+
+def infer_prepared(
+    model: HatchModel,
+    preps: Sequence[Prepared],
+    progress: Callable[[float, str], None] | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """Step 3 for several canvases: single-pass ones of the same working size go through
+    the network as one batch (Studio mode's request batching), each with its own seed's
+    noise, so every canvas gets what it would get alone; tiled ones run one by one."""
+    outs: list[dict[str, np.ndarray] | None] = [None] * len(preps)
+    groups: dict[int, list[int]] = {}
+    for i, p in enumerate(preps):
+        if p.single_pass:
+            groups.setdefault(p.res, []).append(i)
+        else:
+            outs[i] = infer_working(model, p.cnt, p.ill, p.tex, p.seed, p.tile, progress=progress)
+    for idx in groups.values():
+        group = [preps[i] for i in idx]
+        out = model.run(
+            np.stack([to_unit(p.cnt)[None] for p in group]),
+            np.stack([to_unit(p.ill)[None] for p in group]),
+            np.stack([to_unit(p.tex) for p in group]),
+            [p.seed for p in group],
+        )
+        for n, i in enumerate(idx):
+            outs[i] = {k: v[n] for k, v in out.items()}
+    return [o for o in outs if o is not None]
+
+
+def finish_canvas(model: HatchModel, p: Prepared, out: dict[str, np.ndarray]) -> HatchResult:
+    """Step 4: the network's working-size outputs back onto the canvas."""
+    h, w = p.grey.shape
+    frame = p.frame
+
+    def back(x: np.ndarray) -> np.ndarray:
+        canvas = np.full((h, w), 255, np.uint8)
+        frame.paste(canvas, resize(from_unit(x), frame.side))
+        return canvas
+
+    if "tones" in out:
+        scale = p.texture_scale or frame.side / TAM_REFERENCE_SIZE
+        if not 0.05 <= scale <= 16:
+            raise HatchInputError(f"texture_scale must be in [0.05, 16], got {scale}")
+        alpha = render_tones(
+            out["tones"], frame, (h, w), scale_texture(p.full_texture, scale), p.rng
+        )
+        sketch = np.clip(p.grey * (1.0 - alpha) + 0.5, 0, 255).astype(np.uint8)
+    else:
+        sketch = back(out["sketch"][0])
+        alpha = ink_of(sketch)
+    # Fade the ink out towards the frame's edge, where the network sees no context, so the
+    # frame never shows as a faint rectangle on a larger canvas.
+    edge = max(2, frame.side // 25)
+    ramp = np.clip(
+        (np.minimum(np.arange(frame.side), np.arange(frame.side)[::-1]) + 0.5) / edge, 0, 1
+    )
+    fade = np.zeros((h, w), np.float32)
+    frame.paste(fade, np.outer(ramp, ramp).astype(np.float32))
+    alpha = alpha * fade
+    if not p.keep_lines:
+        # The model redraws the contour (slightly moved by resampling): remove it, with a
+        # margin of one working pixel, so the layer holds hatching and shadow only.
+        scale = frame.side / p.res
+        radius = max(1, int(math.ceil(scale)))
+        lines = (p.ink > INK_THRESHOLD).astype(np.uint8)
+        lines = cv2.dilate(lines, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
+        alpha = alpha * (1.0 - lines) * (1.0 - p.ink)
+    layer = np.zeros((h, w, 4), np.uint8)
+    layer[:, :, 3] = np.clip(alpha * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    masks = {}
+    if p.want_masks:
+        masks = {name: back(out["masks"][i]) for i, name in enumerate(MASKS)}
+    info = {
+        "empty": False,
+        "bbox": list(p.bbox),
+        "frame": [frame.y0, frame.x0, frame.side],
+        "working": p.res,
+        "tiles": len(tile_starts(p.res, p.tile, p.tile // 4)) ** 2,
+    }
+    return HatchResult(layer, sketch, masks, info)
+
+
 def hatch_canvas(
     model: HatchModel,
     grey: np.ndarray,
@@ -421,83 +630,15 @@ def hatch_canvas(
     texture scaled by `texture_scale` (canvas pixels per texture pixel; default: strokes keep
     their size relative to the object, as in the training sketches), so strokes stay crisp.
     """
-    if grey.ndim != 2 or grey.dtype != np.uint8:
-        raise HatchInputError(f"contour must be H x W uint8 grey, got {grey.shape} {grey.dtype}")
-    h, w = grey.shape
-    if want_masks and not model.has_masks:
-        raise HatchInputError(
-            f'variant "{model.cfg.variant}" predicts no illumination masks; use "sp" or "se"'
-        )
-    ink = ink_of(grey)
-    bbox = ink_bbox(ink)
-    empty_layer = np.zeros((h, w, 4), np.uint8)
-    if bbox is None:
-        return HatchResult(
-            empty_layer, np.full((h, w), 255, np.uint8), info={"empty": True, "bbox": None}
-        )
-    res = int(resolution or model.size)
-    if not 32 <= res <= MAX_WORKING:
-        raise HatchInputError(f"resolution must be in [32, {MAX_WORKING}], got {res}")
-    frame = frame_for(bbox, model.framing)
-    rng = np.random.default_rng(None if seed is None else seed)
-    cnt = normalise_lines(resize(frame.cut(grey), res))
-    tile = min(res, model.size)
-    ill = hint(tile)
-    if ill.shape != (tile, tile):
-        ill = resize(ill, tile)
-    if texture.ndim != 3 or texture.shape[0] != 4:
-        raise HatchInputError(f"a texture set must be 4 tone images (4, H, W); got {texture.shape}")
-    full_texture = texture
-    texture = scale_texture(texture, model.size / TAM_REFERENCE_SIZE)
-    tex = texture_window(texture, res, res, rng)
+    p = prepare_canvas(
+        model, grey, hint, texture, seed, resolution, keep_lines, want_masks, texture_scale
+    )
+    if isinstance(p, HatchResult):
+        return p
     if progress is not None:
         progress(0.1, "hatching")
-    out = infer_working(model, cnt, ill, tex, seed, tile=tile, progress=progress)
-
-    def back(x: np.ndarray) -> np.ndarray:
-        canvas = np.full((h, w), 255, np.uint8)
-        frame.paste(canvas, resize(from_unit(x), frame.side))
-        return canvas
-
-    if "tones" in out:
-        scale = texture_scale or frame.side / TAM_REFERENCE_SIZE
-        if not 0.05 <= scale <= 16:
-            raise HatchInputError(f"texture_scale must be in [0.05, 16], got {scale}")
-        alpha = render_tones(out["tones"], frame, (h, w), scale_texture(full_texture, scale), rng)
-        sketch = np.clip(grey * (1.0 - alpha) + 0.5, 0, 255).astype(np.uint8)
-    else:
-        sketch = back(out["sketch"][0])
-        alpha = ink_of(sketch)
-    # Fade the ink out towards the frame's edge, where the network sees no context, so the
-    # frame never shows as a faint rectangle on a larger canvas.
-    edge = max(2, frame.side // 25)
-    ramp = np.clip(
-        (np.minimum(np.arange(frame.side), np.arange(frame.side)[::-1]) + 0.5) / edge, 0, 1
-    )
-    fade = np.zeros((h, w), np.float32)
-    frame.paste(fade, np.outer(ramp, ramp).astype(np.float32))
-    alpha = alpha * fade
-    if not keep_lines:
-        # The model redraws the contour (slightly moved by resampling): remove it, with a
-        # margin of one working pixel, so the layer holds hatching and shadow only.
-        scale = frame.side / res
-        radius = max(1, int(math.ceil(scale)))
-        lines = (ink > INK_THRESHOLD).astype(np.uint8)
-        lines = cv2.dilate(lines, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
-        alpha = alpha * (1.0 - lines) * (1.0 - ink)
-    layer = empty_layer
-    layer[:, :, 3] = np.clip(alpha * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    masks = {}
-    if want_masks:
-        masks = {name: back(out["masks"][i]) for i, name in enumerate(MASKS)}
-    info = {
-        "empty": False,
-        "bbox": list(bbox),
-        "frame": [frame.y0, frame.x0, frame.side],
-        "working": res,
-        "tiles": len(tile_starts(res, tile, tile // 4)) ** 2,
-    }
-    return HatchResult(layer, sketch, masks, info)
+    out = infer_working(model, p.cnt, p.ill, p.tex, seed, tile=p.tile, progress=progress)
+    return finish_canvas(model, p, out)
 
 
 def render_tones(

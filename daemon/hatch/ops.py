@@ -22,13 +22,26 @@ import math
 import os
 import threading
 import time
+from collections.abc import Hashable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from daemon import weights
-from daemon.hatch.infer import ONNX_OPSET, HatchInputError, HatchModel, export_onnx, hatch_canvas
+from daemon import device, weights
+from daemon.hatch.infer import (
+    ONNX_OPSET,
+    HatchInputError,
+    HatchModel,
+    HatchResult,
+    Prepared,
+    export_onnx,
+    finish_canvas,
+    infer_prepared,
+    infer_working,
+    prepare_canvas,
+)
 from daemon.imageio import to_gray_on_white
 from daemon.models.hatch_nets import MASKS, TONES, VARIANTS
 from daemon.ops import Job, Result, arg_bool, arg_float, arg_int, arg_str, image_buffer, register
@@ -112,6 +125,9 @@ def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
         _ONNX_STARTED.add(name)
     if os.environ.get("DHI_HATCH_BACKEND", "auto") == "torch":
         model.backend_note = "DHI_HATCH_BACKEND=torch"
+        return
+    if device.is_cuda():  # ONNX Runtime here is the CPU build: eager torch, fp16, on the GPU
+        model.backend_note = f"--device {device.current()}: torch in fp16"
         return
     try:
         import onnx  # noqa: F401
@@ -214,11 +230,28 @@ def canvas_limit(job: Job) -> int:
     return min(server_max, MAX_CANVAS_PIXELS)
 
 
-@register(
-    "hatch", "complete a contour drawing with hatching and cast shadow for a light", isolate=True
-)
-def hatch(job: Job) -> Result:
-    t0 = time.perf_counter()
+@dataclass
+class HatchRequest:
+    """A `hatch` job's checked arguments (everything but the canvas work)."""
+
+    image: np.ndarray
+    azimuth: float
+    elevation: float
+    variant: str
+    seed: int
+    resolution: int | None
+    texture_scale: float | None
+    keep_lines: bool
+    want_masks: bool
+
+    @property
+    def model(self) -> HatchModel:
+        return get_model(self.variant)
+
+
+def parse_hatch(job: Job) -> HatchRequest:
+    """Check a `hatch` job's buffer and arguments; BadInput/TooLarge name what is wrong.
+    Cheap (no pixel work), so the daemon can run it at admission for the batch key."""
     image = image_buffer(job, "image")
     h, w = image.shape[:2]
     limit = canvas_limit(job)
@@ -238,26 +271,41 @@ def hatch(job: Job) -> Result:
         texture_scale = arg_float(job.args, "texture_scale", None, 0.05, 16.0)
     keep_lines = arg_bool(job.args, "keep_lines", False)
     want_masks = arg_bool(job.args, "masks", False)
-    model = get_model(variant)
-    attach_onnx(model, weights_name(variant), wait=job.context is None)
+    get_model(variant)  # an unavailable variant is answered now
+    return HatchRequest(
+        image, az, el, variant, seed, resolution, texture_scale, keep_lines, want_masks
+    )
+
+
+def prepare(job: Job, req: HatchRequest) -> tuple[Prepared | HatchResult, str]:
+    """Steps 1-2 (framing) of one job; an empty canvas comes back already answered."""
+    model = req.model
+    attach_onnx(model, weights_name(req.variant), wait=job.context is None)
     texture, tex_name = resolve_texture(job)
     job.progress(0.05, "preparing the canvas")
-    grey = to_gray_on_white(np.asarray(image))
+    grey = to_gray_on_white(np.asarray(req.image))
+    az, el = round(req.azimuth, 3), round(req.elevation, 3)
     try:
-        res = hatch_canvas(
+        prep = prepare_canvas(
             model,
             grey,
-            lambda size: gnomon_hint(round(az, 3), round(el, 3), size),
+            lambda size: gnomon_hint(az, el, size),
             texture,
-            seed=seed,
-            resolution=resolution,
-            keep_lines=keep_lines,
-            want_masks=want_masks,
-            texture_scale=texture_scale,
-            progress=lambda f, stage: job.progress(0.1 + 0.85 * f, stage),
+            seed=req.seed,
+            resolution=req.resolution,
+            keep_lines=req.keep_lines,
+            want_masks=req.want_masks,
+            texture_scale=req.texture_scale,
         )
     except HatchInputError as exc:
         raise BadInput(str(exc)) from None
+    return prep, tex_name
+
+
+def finish(
+    job: Job, req: HatchRequest, res: HatchResult, tex_name: str, t0: float, batch: int
+) -> Result:
+    h, w = req.image.shape[:2]
     buffers: list[tuple[str, np.ndarray]] = [("layer", res.layer)]
     for name in MASKS:
         if name in res.masks:
@@ -267,17 +315,109 @@ def hatch(job: Job) -> Result:
         {
             "width": w,
             "height": h,
-            "variant": variant,
-            "azimuth": az,
-            "elevation": el,
+            "variant": req.variant,
+            "azimuth": req.azimuth,
+            "elevation": req.elevation,
             "texture": tex_name,
-            "seed": seed,
-            "backend": model.backend,
+            "seed": req.seed,
+            "backend": req.model.backend,
             **res.info,
+            "batch": batch,
             "ms": round(1000 * (time.perf_counter() - t0), 1),
         },
         buffers,
     )
 
 
+def hatch_batch_key(job: Job) -> Hashable:
+    """Studio mode: jobs of one variant whose frame takes one forward pass at the same
+    working size share a batch; tiled jobs (a `resolution` above the model's) run alone.
+    Bad arguments raise here, so they are answered at admission."""
+    req = parse_hatch(job)
+    res = req.resolution or req.model.size
+    if res > req.model.size:
+        return ("tiled", job.id)
+    return (req.variant, res)
+
+
+def hatch_batch(jobs: list[Job]) -> list[Result | Exception]:
+    """Several `hatch` jobs with one forward pass per compatible group (`infer_prepared`);
+    each job's own seed drives its own noise, so each gets its unbatched result. A job that
+    fails (bad input, cancelled) gets its own error; its batch-mates carry on."""
+    t0 = time.perf_counter()
+    out: list[Result | Exception | None] = [None] * len(jobs)
+    pending: dict[int, list[tuple[int, HatchRequest, Prepared, str]]] = {}
+    for i, job in enumerate(jobs):
+        try:
+            req = parse_hatch(job)
+            prep, tex_name = prepare(job, req)
+            if isinstance(prep, HatchResult):  # empty canvas: nothing to infer
+                out[i] = finish(job, req, prep, tex_name, t0, 1)
+            else:
+                pending.setdefault(id(req.model), []).append((i, req, prep, tex_name))
+        except Exception as exc:  # noqa: BLE001 - this job's error, not the batch's
+            out[i] = exc
+    for group in pending.values():
+        model = group[0][1].model
+        live = []
+        for entry in group:
+            try:
+                jobs[entry[0]].progress(0.1, "hatching")
+                live.append(entry)
+            except Exception as exc:  # noqa: BLE001 - cancelled while the batch formed
+                out[entry[0]] = exc
+        if not live:
+            continue
+        results = infer_prepared(model, [e[2] for e in live])
+        for (i, req, prep, tex_name), res in zip(live, results, strict=True):
+            try:
+                jobs[i].progress(0.9, "rendering")
+                hatched = finish_canvas(model, prep, res)
+                out[i] = finish(jobs[i], req, hatched, tex_name, t0, len(live))
+            except HatchInputError as exc:
+                out[i] = BadInput(str(exc))
+            except Exception as exc:  # noqa: BLE001
+                out[i] = exc
+    return [r if r is not None else RuntimeError("no result") for r in out]
+
+
+@register(
+    "hatch",
+    "complete a contour drawing with hatching and cast shadow for a light",
+    isolate=True,
+    batch=hatch_batch,
+    batch_key=hatch_batch_key,
+)
+def hatch(job: Job) -> Result:
+    t0 = time.perf_counter()
+    req = parse_hatch(job)
+    prep, tex_name = prepare(job, req)
+    if isinstance(prep, HatchResult):
+        return finish(job, req, prep, tex_name, t0, 1)
+    model = req.model
+    job.progress(0.1, "hatching")
+
+    def progress(fraction: float, stage: str) -> None:
+        job.progress(0.1 + 0.85 * fraction, stage)
+
+    try:
+        out = infer_working(
+            model, prep.cnt, prep.ill, prep.tex, prep.seed, prep.tile, progress=progress
+        )
+        res = finish_canvas(model, prep, out)
+    except HatchInputError as exc:
+        raise BadInput(str(exc)) from None
+    return finish(job, req, res, tex_name, t0, 1)
+
+
+def _warm_up() -> None:
+    """One small forward pass per loaded variant on the daemon's device (`dhi serve
+    --device`): CUDA initialises its context and kernels before the first artist waits."""
+    for model in MODELS.values():
+        if isinstance(model, HatchModel):
+            z = np.zeros((1, 1, model.size, model.size), np.float32)
+            model.run(z, z, np.zeros((1, 4, model.size, model.size), np.float32), 0)
+
+
+device.register_warmup("hatch", _warm_up)
 load_models()

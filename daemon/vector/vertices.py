@@ -175,9 +175,11 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
         first = int(members[0])
         touching = np.unique(near_node[rows[members], cols[members]])
         closed = bool(np.all(degree[members] == 2)) and len(members) >= 4 and touching.max() == 0
-        nodes_order, _ = breadth_first_order(graph, first, directed=False)
+        # The graph holds both directions of every link, so the directed search is the
+        # undirected one without scipy symmetrising the whole graph on every call.
+        nodes_order, _ = breadth_first_order(graph, first, directed=True)
         a = int(nodes_order[-1])
-        nodes_order, pred = breadth_first_order(graph, a, directed=False)
+        nodes_order, pred = breadth_first_order(graph, a, directed=True)
         b = int(nodes_order[-1])
         walk = [b]
         while walk[-1] != a:

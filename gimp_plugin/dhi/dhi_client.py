@@ -10,13 +10,25 @@ over either transport:
 Buffers are `Buffer(name, dtype, shape, data: bytes)`; no numpy. Every wait is bounded:
 `connect_timeout` for the first answer, `timeout` for a whole job, and `liveness` for
 silence from a daemon that was answering (its heartbeats stop when it dies).
+
+Studio mode (docs/studio.md): a daemon on a non-loopback address speaks only CurveZMQ.
+The keys come from the same config as the CLI's and the Tk applet's: `$DHI_SERVER_KEY`
+(the daemon's server.key, or its 40-character Z85 text) and `$DHI_CLIENT_KEY` (this
+artist's .key_secret), else `server_key`/`client_key` in `$DHI_CLIENT_CONFIG` (default
+~/.config/dhi/client.toml); or `Client(server_key=..., client_key=...)` for any endpoint.
+CURVE needs pyzmq (libzmq does the crypto); the ZMTP fallback refuses remote endpoints,
+saying why and how to fix it, rather than sending a drawing in the clear.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import json
 import math
+import os
+import stat
+import sys
 import time
 import uuid
 from collections import defaultdict, deque
@@ -70,6 +82,22 @@ class DaemonLost(DaemonError):
             f"stopped or restarted. Check it with `dhi ping --endpoint {endpoint}` "
             f"(start it with `{serve_command(endpoint)}`) and run this filter again.",
         )
+        self.endpoint = endpoint
+
+
+class KeyConfigError(DaemonError):
+    """CURVE keys that are missing, unreadable or unusable; the message says how to fix it."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("config", message)
+
+
+class HandshakeRefused(DaemonError):
+    """A daemon answered but the CURVE handshake failed (key not authorised, wrong server
+    key, or keys missing for a studio daemon). Not DaemonUnavailable: one is running."""
+
+    def __init__(self, endpoint: str, message: str) -> None:
+        super().__init__("handshake", message)
         self.endpoint = endpoint
 
 
@@ -169,6 +197,152 @@ def parse_reply(frames: list[bytes]) -> tuple[dict[str, Any], dict[str, Buffer]]
     return header, buffers
 
 
+# ---- CURVE keys: the config the CLI and the Tk applet read (daemon/client.py) ---------------
+
+KEY_LEN = 40  # a 32-byte Curve25519 key in Z85
+KEYS_HOW = (
+    "set DHI_SERVER_KEY (the daemon's server.key, from its admin) and DHI_CLIENT_KEY (your "
+    "NAME.key_secret), or server_key/client_key in {config}; make your pair with "
+    "`dhi keys new --out DIR --name NAME` and have the admin run `dhi keys authorise NAME.key` "
+    "(docs/studio.md)"
+)
+
+
+@dataclass
+class CurveKeys:
+    server_public: bytes  # Z85
+    public: bytes
+    secret: bytes
+
+
+def is_loopback(endpoint: str) -> bool:
+    """ipc:// and TCP to a loopback address need no keys; anything else is remote."""
+    if endpoint.startswith(("ipc://", "inproc://")):
+        return True
+    if not endpoint.startswith("tcp://"):
+        return False
+    host = endpoint[len("tcp://") :].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may be another machine
+
+
+def client_config_path() -> str:
+    return os.path.expanduser(
+        os.environ.get("DHI_CLIENT_CONFIG") or os.path.join("~", ".config", "dhi", "client.toml")
+    )
+
+
+def read_client_config() -> dict[str, Any]:
+    """The shared client config (TOML), {} when there is none."""
+    path = client_config_path()
+    if not os.path.isfile(path):
+        return {}
+    try:
+        import tomllib
+    except ImportError:  # Python < 3.11: environment variables only
+        raise KeyConfigError(
+            f"{path} cannot be read by this Python (no tomllib before 3.11); set "
+            "DHI_SERVER_KEY and DHI_CLIENT_KEY in the environment instead"
+        ) from None
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except (OSError, ValueError) as exc:
+        raise KeyConfigError(f"client config {path} cannot be read: {exc}") from None
+    return data if isinstance(data, dict) else {}
+
+
+def configured_key_paths() -> tuple[str, str]:
+    """(server_key, client_key) from the environment, else from the client config."""
+    server = os.environ.get("DHI_SERVER_KEY", "")
+    client = os.environ.get("DHI_CLIENT_KEY", "")
+    if not (server and client):
+        cfg = read_client_config()
+        server = server or str(cfg.get("server_key") or "")
+        client = client or str(cfg.get("client_key") or "")
+    return server, client
+
+
+def _read_certificate(path: str) -> tuple[bytes | None, bytes | None]:
+    import zmq.auth
+
+    path = os.path.expanduser(path)
+    if not os.path.isfile(path):
+        raise KeyConfigError(f"key file {path} does not exist (create a pair with `dhi keys new`)")
+    try:
+        return zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise KeyConfigError(f"key file {path} cannot be read: {exc}") from None
+
+
+def _check_key(key: bytes | None, path: str, which: str) -> bytes:
+    from zmq.utils import z85
+
+    try:
+        ok = key is not None and len(key) == KEY_LEN and len(z85.decode(key)) == 32
+    except (ValueError, KeyError, IndexError, TypeError):
+        ok = False
+    if not ok:
+        raise KeyConfigError(
+            f"key file {path} is corrupt or not a DHI key file: its {which} key is not a "
+            f"{KEY_LEN}-character Z85 Curve25519 key. Ask for a fresh copy, or create a new "
+            "pair with `dhi keys new --out DIR --name NAME`."
+        )
+    assert key is not None
+    return key
+
+
+def load_curve_keys(server_key: str, client_key: str) -> tuple[CurveKeys, list[str]]:
+    """Both keys, checked (needs pyzmq), and any warnings (a secret readable by others)."""
+    import zmq
+
+    raw = server_key.strip()
+    if len(raw) == KEY_LEN and not os.path.exists(os.path.expanduser(raw)):
+        server_public = _check_key(raw.encode("ascii", "replace"), "DHI_SERVER_KEY", "public")
+    else:
+        server_public = _check_key(_read_certificate(raw)[0], raw, "public")
+    public, secret = _read_certificate(client_key)
+    public = _check_key(public, client_key, "public")
+    if secret is None:
+        raise KeyConfigError(
+            f"{client_key} holds only a public key; the client key must be your .key_secret "
+            "file (made next to it by `dhi keys new`)"
+        )
+    secret = _check_key(secret, client_key, "secret")
+    if zmq.curve_public(secret) != public:
+        raise KeyConfigError(
+            f"key file {client_key} is corrupt: its public and secret keys do not belong "
+            "together. Create a new pair with `dhi keys new --out DIR --name NAME`."
+        )
+    warnings = []
+    with contextlib.suppress(OSError):
+        mode = stat.S_IMODE(os.stat(os.path.expanduser(client_key)).st_mode)
+        if mode & 0o077:
+            warnings.append(
+                f"secret key {client_key} is readable by others (mode {mode:04o}); "
+                f"run `chmod 600 {client_key}`"
+            )
+    return CurveKeys(server_public, public, secret), warnings
+
+
+def zmtp_refusal(endpoint: str, reason: str) -> str:
+    """Why the pure-Python transport cannot reach a CURVE daemon, and what to do."""
+    return (
+        f"{reason}, so the daemon there accepts only CURVE-encrypted connections. This "
+        "plug-in is using its pure-Python ZMTP transport (GIMP's Python has no pyzmq, or "
+        "DHI_TRANSPORT/transport is set to zmtp), and that transport cannot do CURVE: it "
+        "has no crypto library, and DHI will not send your drawing unencrypted over the "
+        "network. Fix: install pyzmq for the Python that GIMP runs (Debian/Ubuntu: `sudo "
+        "apt install python3-zmq`; elsewhere `python3 -m pip install pyzmq` with GIMP's "
+        "own Python) and set the transport to auto; or use a daemon on this machine "
+        f"(`dhi serve`, tcp://127.0.0.1:5555) instead of {endpoint}."
+    )
+
+
 # ---- transports ---------------------------------------------------------------------------
 
 
@@ -192,11 +366,14 @@ class ZmtpTransport:
 
 
 class PyzmqTransport:
-    """libzmq's DEALER; a socket monitor turns a dropped connection into ConnectionLost."""
+    """libzmq's DEALER; a socket monitor turns a dropped connection into ConnectionLost and
+    a failed CURVE handshake into HandshakeRefused, saying which key is wrong."""
 
     name = "pyzmq"
 
-    def __init__(self, endpoint: str, connect_timeout: float) -> None:
+    def __init__(
+        self, endpoint: str, connect_timeout: float, keys: CurveKeys | None = None
+    ) -> None:
         import zmq
 
         self._zmq = zmq
@@ -206,14 +383,42 @@ class PyzmqTransport:
         sock.setsockopt(zmq.IMMEDIATE, 1)  # don't queue requests for a daemon that isn't there
         sock.setsockopt(zmq.HEARTBEAT_IVL, 2000)
         sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 6000)
-        self._monitor = sock.get_monitor_socket(zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED)
+        if keys is not None:  # CurveZMQ: libzmq encrypts and authenticates every frame
+            sock.curve_serverkey = keys.server_public
+            sock.curve_publickey = keys.public
+            sock.curve_secretkey = keys.secret
+        self._auth_failed = getattr(zmq, "EVENT_HANDSHAKE_FAILED_AUTH", 0)
+        self._proto_failed = getattr(zmq, "EVENT_HANDSHAKE_FAILED_PROTOCOL", 0) | getattr(
+            zmq, "EVENT_HANDSHAKE_FAILED_NO_DETAIL", 0
+        )
+        events = zmq.EVENT_CONNECTED | zmq.EVENT_DISCONNECTED
+        self._monitor = sock.get_monitor_socket(events | self._auth_failed | self._proto_failed)
         sock.connect(endpoint)
         self._sock = sock
         self._endpoint = endpoint
+        self._curve = keys is not None
         self._connect_timeout = connect_timeout
         self._connected = False
         self._lost = ""
+        self._refused = ""
         self._last = time.monotonic()
+
+    def _refusal(self, event: int) -> str:
+        where = f"the DHI daemon at {self._endpoint}"
+        if event & self._auth_failed:
+            return (
+                f"{where} refused this client's key at the CURVE handshake: it is not "
+                "authorised there. Send your public key (NAME.key) to the daemon's admin, "
+                "who runs `dhi keys authorise NAME.key`."
+            )
+        if not self._curve:
+            return f"{where} requires CURVE keys (a studio daemon); " + KEYS_HOW.format(
+                config=client_config_path()
+            )
+        return (
+            f"the CURVE handshake with {where} failed: the server key this plug-in uses is "
+            "probably not that daemon's (get its current server.key from the admin)."
+        )
 
     def _check_monitor(self) -> None:
         from zmq.utils.monitor import recv_monitor_message
@@ -225,6 +430,10 @@ class PyzmqTransport:
                 self._connected = True
             elif event == zmq.EVENT_DISCONNECTED and self._connected:
                 self._lost = "the connection closed"
+            elif event & (self._auth_failed | self._proto_failed) and not self._refused:
+                self._refused = self._refusal(event)
+        if self._refused:  # a refused handshake also closes the connection: say why
+            raise HandshakeRefused(self._endpoint, self._refused)
         if self._lost:
             raise zmtp.ConnectionLost(self._lost)
 
@@ -268,14 +477,21 @@ def pyzmq_available() -> bool:
     return True
 
 
-def make_transport(kind: str, endpoint: str, connect_timeout: float):
+def transport_kind(kind: str) -> str:
     if kind == "auto":
-        kind = "pyzmq" if pyzmq_available() else "zmtp"
+        return "pyzmq" if pyzmq_available() else "zmtp"
+    if kind not in ("pyzmq", "zmtp"):
+        raise ValueError(f"transport must be auto, pyzmq or zmtp, not {kind!r}")
+    return kind
+
+
+def make_transport(kind: str, endpoint: str, connect_timeout: float, keys: CurveKeys | None = None):
+    kind = transport_kind(kind)
     if kind == "pyzmq":
-        return PyzmqTransport(endpoint, connect_timeout)
-    if kind == "zmtp":
-        return ZmtpTransport(endpoint, connect_timeout)
-    raise ValueError(f"transport must be auto, pyzmq or zmtp, not {kind!r}")
+        return PyzmqTransport(endpoint, connect_timeout, keys)
+    if keys is not None:  # Client.connect refuses this first, with the reason and the fix
+        raise KeyConfigError(zmtp_refusal(endpoint, "CURVE keys were given"))
+    return ZmtpTransport(endpoint, connect_timeout)
 
 
 # ---- the client ---------------------------------------------------------------------------
@@ -291,10 +507,16 @@ class Client:
         connect_timeout: float = 5.0,
         timeout: float = 300.0,
         liveness: float = 12.0,
+        server_key: str | None = None,
+        client_key: str | None = None,
     ) -> None:
         zmtp.parse_endpoint(endpoint)  # a malformed endpoint fails here, clearly
+        transport_kind(transport)  # so does an unknown transport name
         self.endpoint = endpoint
         self.transport_kind = transport
+        # Keys given here are used for any endpoint; the config's only for remote ones.
+        self._key_args = (server_key or "", client_key or "")
+        self.key_warnings: list[str] = []
         self.connect_timeout = connect_timeout
         self.timeout = timeout
         self.liveness = liveness
@@ -315,8 +537,9 @@ class Client:
         if self._t is not None:
             return self.server
         t0 = time.monotonic()
+        keys = self._curve_keys()
         try:
-            self._t = make_transport(self.transport_kind, self.endpoint, self.connect_timeout)
+            self._t = make_transport(self.transport_kind, self.endpoint, self.connect_timeout, keys)
         except (OSError, zmtp.HandshakeError) as exc:
             raise DaemonUnavailable(self.endpoint, self.connect_timeout, _why(exc)) from None
         try:
@@ -334,6 +557,42 @@ class Client:
                 "`dhi install-gimp-plugin` from the same DHI checkout as the daemon",
             )
         return self.server
+
+    def _curve_keys(self) -> CurveKeys | None:
+        """The keys this connection needs, or None (loopback, no keys given); KeyConfigError
+        when a remote endpoint has none, or the ZMTP fallback would have to do CURVE."""
+        server_key, client_key = self._key_args
+        explicit = bool(server_key or client_key)
+        remote = not is_loopback(self.endpoint)
+        if not explicit and not remote:
+            return None
+        kind = transport_kind(self.transport_kind)
+        if kind == "zmtp":
+            reason = (
+                f"{self.endpoint} is not a loopback address"
+                if remote
+                else "CURVE keys were given for this daemon"
+            )
+            raise KeyConfigError(zmtp_refusal(self.endpoint, reason))
+        where = "the Client arguments"
+        if not explicit:
+            server_key, client_key = configured_key_paths()
+            where = f"DHI_SERVER_KEY/DHI_CLIENT_KEY or {client_config_path()}"
+            if not server_key and not client_key:
+                raise KeyConfigError(
+                    f"{self.endpoint} is not a loopback address, so the daemon there requires "
+                    "CURVE: " + KEYS_HOW.format(config=client_config_path())
+                )
+        if not server_key or not client_key:
+            missing = "server_key (the daemon's server.key)" if not server_key else "client_key"
+            raise KeyConfigError(
+                f"CURVE needs both the daemon's public key and your key pair; {missing} is "
+                f"not set ({where}). Make a pair with `dhi keys new --out DIR --name NAME`."
+            )
+        keys, self.key_warnings = load_curve_keys(server_key, client_key)
+        for warning in self.key_warnings:
+            print(f"DHI: warning: {warning}", file=sys.stderr)
+        return keys
 
     def close(self) -> None:
         if self._t is not None:
@@ -571,7 +830,9 @@ def start_daemon(
         if on_wait is not None:
             on_wait(time.monotonic() - t0)
         try:
-            with Client(endpoint, transport="zmtp", connect_timeout=1.0) as probe:
+            # A remote (CURVE) endpoint needs pyzmq and the configured keys to be probed.
+            kind = "zmtp" if is_loopback(endpoint) else "auto"
+            with Client(endpoint, transport=kind, connect_timeout=1.0) as probe:
                 return {**probe.connect(), "pid": proc.pid}
         except DaemonError:
             time.sleep(0.5)

@@ -49,6 +49,32 @@ CLIENT = textwrap.dedent(
 )
 
 
+# The GIMP plug-in's own client (standard library + pyzmq, no numpy), keys from its config.
+PLUGIN_CLIENT = textwrap.dedent(
+    """
+    import json, sys
+    from gimp_plugin.dhi.dhi_client import Buffer, Client, DaemonError
+    out = {}
+    for transport in ("pyzmq", "zmtp"):
+        try:
+            with Client(sys.argv[1], transport=transport, connect_timeout=30) as c:
+                out[transport] = {"ping": c.connect()}
+                grey = bytearray(b"\\xff" * (128 * 128))
+                for i in range(32, 97):
+                    grey[32 * 128 + i] = grey[96 * 128 + i] = 0
+                    grey[i * 128 + 32] = grey[i * 128 + 96] = 0
+                img = Buffer("image", "uint8", (128, 128, 1), bytes(grey))
+                models = {m["name"]: m["available"] for m in c.call("info").result["models"]}
+                if models.get("hatch_dm"):
+                    r = c.call("hatch", {"azimuth": 45, "elevation": 40}, [img])
+                    out[transport]["shape"] = list(r.buffers["layer"].shape)
+        except DaemonError as exc:
+            out[transport] = {"error": {"code": exc.code, "message": exc.message}}
+    print(json.dumps(out))
+    """
+)
+
+
 def sh(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(args, capture_output=True, text=True, check=check, timeout=60)
 
@@ -100,9 +126,16 @@ def netns():
         sh("ip", "netns", "del", ns, check=False)
 
 
-def run_in_ns(ns: str, endpoint: str, env: dict[str, str], tmp: Path, wait: float = 30) -> dict:
+def run_in_ns(
+    ns: str,
+    endpoint: str,
+    env: dict[str, str],
+    tmp: Path,
+    wait: float = 30,
+    client: str = CLIENT,
+) -> dict:
     script = tmp / "ns_client.py"
-    script.write_text(CLIENT)
+    script.write_text(client)
     proc = subprocess.run(
         ["ip", "netns", "exec", ns, sys.executable, str(script), endpoint, str(wait)],
         capture_output=True,
@@ -135,6 +168,15 @@ def test_client_in_a_network_namespace_hatches_over_curve(netns, tmp_path):
         assert out["shape"][:2] == [128, 128], out
         if (weights.WEIGHTS_DIR / "hatch_dm.pt").exists():  # the shipped model: really hatch
             assert out["op"] == "hatch" and out["shape"] == [128, 128, 4], out
+
+        # The GIMP plug-in on that "machine": CURVE through pyzmq with the same config;
+        # its pure-Python fallback refuses the remote endpoint, saying why.
+        out = run_in_ns(ns, endpoint, config, tmp_path, client=PLUGIN_CLIENT)
+        assert out["pyzmq"]["ping"]["protocol"] == 1, out
+        if (weights.WEIGHTS_DIR / "hatch_dm.pt").exists():
+            assert out["pyzmq"]["shape"] == [128, 128, 4], out
+        refusal = out["zmtp"]["error"]
+        assert refusal["code"] == "config" and "cannot do CURVE" in refusal["message"], out
 
         # An unknown key from the same "machine" is refused at the handshake and logged.
         _, stranger = security.new_keypair(tmp_path / "stranger", "mallory")

@@ -236,3 +236,18 @@ def test_device_resolution(name, needle):
 def test_unknown_device_on_the_command_line():
     rc, out = run_serve("--bind", "tcp://127.0.0.1:1", "--device", "tpu")
     assert rc == 2 and "unknown device 'tpu'" in out and "Traceback" not in out, out
+
+
+@pytest.mark.parametrize(("argv", "batch"), [([], 1), (["--max-batch", "8"], 8)])
+def test_batching_defaults_off_on_the_cpu(argv, batch):
+    """On the CPU a batched forward pass saves almost nothing (docs/studio.md), so batching
+    is off unless asked for; on CUDA the default is studio_cli.DEFAULT_GPU_BATCH."""
+    import argparse
+
+    from daemon.studio_cli import add_serve_args, serve_options
+
+    parser = argparse.ArgumentParser()
+    add_serve_args(parser)
+    parser.add_argument("--log-level", default="info")
+    options = serve_options(parser.parse_args(["--device", "cpu", *argv]))
+    assert options.device == "cpu" and options.max_batch == batch

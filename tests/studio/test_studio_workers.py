@@ -7,11 +7,13 @@ import signal
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 import zmq
 
 from daemon.client import Client, DHIError, Progress
+from daemon.weights import WEIGHTS_DIR
 
 SIZE = (96, 80)
 
@@ -81,6 +83,72 @@ def test_batched_results_equal_unbatched(procd):
         s = c.stats()
     sizes = {int(k) for k in s["ops"]["bench_net"]["batches"]}
     assert 1 in sizes and max(sizes) > 1
+
+
+def contour(h: int, w: int, k: int) -> np.ndarray:
+    """A box and a circle: something to hatch, a little different for each k."""
+    grey = np.full((h, w), 255, np.uint8)
+    cv2.rectangle(grey, (w // 3 + k, h // 3), (2 * w // 3, 2 * h // 3), 0, 2)
+    cv2.circle(grey, (w // 2, h // 2), h // 6 + k, 0, 2)
+    return grey[:, :, None]
+
+
+LIGHT = {"azimuth": 135.0, "elevation": 40.0}
+
+
+@pytest.mark.skipif(not (WEIGHTS_DIR / "hatch_dm.pt").exists(), reason="no hatch_dm weights")
+def test_batched_hatch_equals_unbatched(procd):
+    """Concurrent `hatch` requests of different canvas sizes share one forward pass (their
+    frames have the same working size), each keeps its own seed's noise and texture
+    window, and a bad request in the batch gets its own error without spoiling the rest.
+    Tolerance: the alpha of every layer pixel within 1 of 255 (uint8 rounding of float
+    sums that a batched convolution may order differently); measured here: equal."""
+    worker_info(procd.endpoint)
+    jobs = {k: ({**LIGHT, "seed": k}, contour(160 + 16 * k, 144, k)) for k in range(5)}
+    jobs[9] = ({**LIGHT, "masks": True}, contour(128, 128, 0))  # DM has no masks: bad input
+    with Client(procd.endpoint, timeout=120) as c:  # warm-up: the worker's model is loaded
+        c.call("hatch", {**LIGHT, "seed": 0}, [("image", jobs[0][1])])
+    got: dict[int, object] = {}
+    lock = threading.Lock()
+    go = threading.Barrier(len(jobs))
+
+    def artist(k: int) -> None:
+        args, img = jobs[k]
+        with Client(procd.endpoint, timeout=120) as c:
+            c.ensure_connected()
+            go.wait(30)
+            try:
+                r = c.call("hatch", args, [("image", img)])
+                out: object = (r.result, np.asarray(r.buffers["layer"]).copy())
+            except DHIError as exc:
+                out = exc
+            with lock:
+                got[k] = out
+
+    threads = [threading.Thread(target=artist, args=(k,)) for k in jobs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(180)
+    assert isinstance(got[9], DHIError) and got[9].code == "bad_input", got[9]
+    assert "masks" in got[9].message
+    batched = {k: v for k, v in got.items() if k != 9}
+    assert all(isinstance(v, tuple) for v in batched.values()), batched
+    assert max(r["batch"] for r, _ in batched.values()) > 1, "no hatch request was batched"
+    with Client(procd.endpoint, timeout=120) as c:
+        for k, (result, layer) in batched.items():
+            args, img = jobs[k]
+            r = c.call("hatch", args, [("image", img)])  # alone: a batch of one
+            assert r.result["batch"] == 1 and r.result["backend"] == result["backend"]
+            alone = np.asarray(r.buffers["layer"])
+            assert alone.shape == layer.shape == (img.shape[0], img.shape[1], 4)
+            diff = np.abs(alone.astype(int) - layer.astype(int))
+            assert diff.max() <= 1, (k, diff.max())
+            assert alone[:, :, 3].any()
+        # The seed matters (texture window, noise), so the batch really kept each one's own.
+        other = c.call("hatch", {**LIGHT, "seed": 1}, [("image", jobs[0][1])])
+        assert not np.array_equal(np.asarray(other.buffers["layer"]), batched[0][1])
+        assert max(int(n) for n in c.stats()["ops"]["hatch"]["batches"]) > 1
 
 
 def test_bad_input_is_answered_before_queueing(procd):
