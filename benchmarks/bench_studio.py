@@ -6,6 +6,9 @@
    when the last one is answered); requests/s, p50 and p99 latency, the mean batch size:
    - `hatch`, the real op with the shipped model, on 256x256 contour drawings from 1, 4 and
      16 clients (each request its own seed);
+   - `vectorise`, the real op with the shipped segmentation net, on 128x128 crops of the
+     bundled line drawings from 1, 4 and 16 clients (the net is batched, the graph stage
+     runs per request);
    - `bench_net` (a fixed 4-layer CNN) on 128x128 images from 1, 4, 16 and 32 clients.
 2. **CURVE**, a plain-TCP daemon and a CURVE daemon on loopback, measured interleaved:
    - transport only: a 1024x1024 RGBA image round trip through `echo` (4 MiB each way);
@@ -49,6 +52,7 @@ from daemon.weights import WEIGHTS_DIR  # noqa: E402
 
 NET_LEVELS = (1, 4, 16, 32)
 HATCH_LEVELS = (1, 4, 16)
+SEG_LEVELS = (1, 4, 16)
 LIGHT = {"azimuth": 135.0, "elevation": 40.0}
 
 # (seed) -> (op, args, buffers)
@@ -101,7 +105,8 @@ def load(endpoint: str, clients: int, per_client: int, request: Request) -> dict
                 r = c.call(op, args, buffers, busy_retries=1000)
                 with lock:
                     latencies.append(time.perf_counter() - t0)
-                    batches.append(int(r.result.get("batch", 1)))
+                    info = r.result.get("info", {})  # vectorise reports it there
+                    batches.append(int(r.result.get("batch", info.get("batch", 1))))
 
     threads = [threading.Thread(target=artist, args=(k,)) for k in range(clients)]
     t0 = time.perf_counter()
@@ -144,10 +149,27 @@ def pooled(runs: list[dict[str, Any]]) -> dict[str, float]:
     }
 
 
+def line_crops(side: int = 128) -> list[np.ndarray]:
+    """Crops of the bundled line drawings (samples/lines) with some ink in them."""
+    from daemon.imageio import load_image
+
+    out = []
+    for path in sorted((ROOT / "samples" / "lines").glob("*.png")):
+        img = load_image(path)
+        for y in range(0, img.shape[0] - side + 1, side):
+            for x in range(0, img.shape[1] - side + 1, side):
+                c = np.ascontiguousarray(img[y : y + side, x : x + side])
+                if 0.02 < float((c < 128).mean()) < 0.2:
+                    out.append(c)
+    return out
+
+
 def batching(tmp: Path, quick: bool) -> None:
     net_img = np.random.default_rng(0).integers(0, 255, (128, 128, 3), dtype=np.uint8)
     canvas = drawing(256, 256)
     have_hatch = (WEIGHTS_DIR / "hatch_dm.pt").exists()
+    have_seg = (WEIGHTS_DIR / "seg.pt").exists()
+    crops = line_crops()
 
     def net(seed: int):
         return "bench_net", {"seed": seed}, [("image", net_img)]
@@ -155,8 +177,12 @@ def batching(tmp: Path, quick: bool) -> None:
     def hatch(seed: int):
         return "hatch", {**LIGHT, "seed": seed % 100_000}, [("image", canvas)]
 
+    def seg(seed: int):
+        return "vectorise", {"i_max": 4}, [("image", crops[seed % len(crops)])]
+
     net_total = 16 if quick else 64  # requests per level and setting, in two halves
     hatch_total = 16 if quick else 64
+    seg_total = 16 if quick else 64
     common = ("--procs", "1", "--device", "cpu", "--max-jobs-per-client", "8")
     daemons = {
         "off": start_daemon(tmp, *common, "--max-batch", "1", "--max-jobs-total", "64"),
@@ -167,6 +193,8 @@ def batching(tmp: Path, quick: bool) -> None:
     cases: list[tuple[str, Request, tuple[int, ...], int]] = []
     if have_hatch:
         cases.append(("hatch", hatch, HATCH_LEVELS, hatch_total))
+    if have_seg and crops:
+        cases.append(("seg", seg, SEG_LEVELS, seg_total))
     cases.append(("net", net, NET_LEVELS, net_total))
     results: dict[str, dict[str, dict[int, dict[str, float]]]] = {"off": {}, "on": {}}
     try:
@@ -196,6 +224,16 @@ def batching(tmp: Path, quick: bool) -> None:
         )
     else:
         print("\nhatch: skipped, daemon/weights/hatch_dm.pt is not built")
+    if "seg" in results["on"]:
+        table(
+            f"vectorise, 128x128 line-drawing crops ({len(crops)} of samples/lines, shipped seg "
+            "net on ONNX Runtime, i_max 4), 1 worker process, CPU",
+            SEG_LEVELS,
+            results["off"]["seg"],
+            results["on"]["seg"],
+        )
+    else:
+        print("\nvectorise: skipped, daemon/weights/seg.pt is not built")
     table(
         "bench_net 128x128 (4-layer CNN), 1 worker process, CPU",
         NET_LEVELS,

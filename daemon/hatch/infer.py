@@ -38,6 +38,7 @@ from daemon.models.hatch_nets import (
     noise_layers,
     noise_masks,
 )
+from daemon.onnx_cache import OPSET
 
 INK_THRESHOLD = 0.25  # ink fraction above which a pixel counts as a drawn line
 DEFAULT_FILL = 0.55  # long side of the object's box / frame side, when the card has none
@@ -84,9 +85,6 @@ def pad_unit(x: np.ndarray, multiple: int) -> tuple[np.ndarray, tuple[int, int, 
     return np.ascontiguousarray(x, np.float32), (top, top + h, left, left + w)
 
 
-ONNX_OPSET = 17
-
-
 class OnnxGraph(torch.nn.Module):
     """The generator with its dropout keep-masks as explicit inputs (ones = no noise)."""
 
@@ -119,7 +117,7 @@ def export_onnx(gen: torch.nn.Module, path: Path, size: int = 128) -> Path:
             input_names=names,
             output_names=outputs,
             dynamic_axes=axes,
-            opset_version=ONNX_OPSET,
+            opset_version=OPSET,
             dynamo=False,
         )
     return path
@@ -129,14 +127,9 @@ class OnnxRunner:
     """The same generator exported to ONNX (noise masks are graph inputs), run by ONNX Runtime."""
 
     def __init__(self, path: str, threads: int) -> None:
-        import onnxruntime as ort
+        from daemon.onnx_cache import cpu_session
 
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        # A shared, busy CPU: spinning worker threads would steal time from everyone.
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self.session = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        self.session = cpu_session(path, threads)
         self.inputs = [i.name for i in self.session.get_inputs()]
         self.outputs = [o.name for o in self.session.get_outputs()]
 

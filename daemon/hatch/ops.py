@@ -29,9 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from daemon import device, weights
+from daemon import device, onnx_cache, weights
 from daemon.hatch.infer import (
-    ONNX_OPSET,
     HatchInputError,
     HatchModel,
     HatchResult,
@@ -100,50 +99,36 @@ def load_models() -> dict[str, HatchModel | str]:
     return MODELS
 
 
-def onnx_cache_dir() -> Path:
-    return Path(os.environ.get("DHI_CACHE_DIR") or Path.home() / ".cache" / "dhi")
-
-
 _ONNX_STARTED: set[str] = set()
 _ONNX_LOCK = threading.Lock()
 
 
 def onnx_path(name: str, card: dict[str, Any]) -> Path:
-    digest = str(card.get("sha256") or "unhashed")[:16]
     # the graph version changes whenever the exported outputs do (v2: + "tones")
-    return onnx_cache_dir() / f"{name}-{digest}-opset{ONNX_OPSET}-g2.onnx"
+    return onnx_cache.cached_path(name, card.get("sha256"), "g2")
 
 
 def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
     """Move `model` to ONNX Runtime (1.06x faster than eager torch on an idle
-    2-core CPU, 2-10x under load: benchmarks/bench_hatch.py). The ONNX copy is traced from the loaded fp16 weights once and
-    cached by their sha256. In the daemon the first request starts the export in the
-    background while torch serves; in-process callers (`dhi hatch`) wait for it once."""
+    2-core CPU, 2-10x under load: benchmarks/bench_hatch.py). The ONNX copy is traced from
+    the loaded fp16 weights once and cached by their sha256 (daemon/onnx_cache.py). In the
+    daemon the first request starts the export in the background while torch serves;
+    in-process callers (`dhi hatch`) wait for it once."""
     with _ONNX_LOCK:
         if name in _ONNX_STARTED:
             return
         _ONNX_STARTED.add(name)
-    if os.environ.get("DHI_HATCH_BACKEND", "auto") == "torch":
-        model.backend_note = "DHI_HATCH_BACKEND=torch"
-        return
     if device.is_cuda():  # ONNX Runtime here is the CPU build: eager torch, fp16, on the GPU
         model.backend_note = f"--device {device.current()}: torch in fp16"
         return
-    try:
-        import onnx  # noqa: F401
-        import onnxruntime  # noqa: F401
-    except ImportError:
-        model.backend_note = "onnx/onnxruntime not installed, using torch"
+    if onnx_cache.backend_wanted("DHI_HATCH_BACKEND") != "onnx":
+        model.backend_note = "DHI_HATCH_BACKEND=torch or onnx/onnxruntime not installed"
         return
     path = onnx_path(name, model.card)
 
     def build() -> None:
         try:
-            if not path.exists():
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".{os.getpid()}.tmp")
-                export_onnx(model.gen, tmp, model.size)
-                os.replace(tmp, path)  # atomic: a half-written copy is never used
+            onnx_cache.ensure_exported(path, lambda tmp: export_onnx(model.gen, tmp, model.size))
             model.use_onnx(str(path), threads=THREADS)
             log.info("hatching model %s runs on ONNX Runtime (%s)", name, path)
         except Exception as exc:  # noqa: BLE001 - torch keeps serving

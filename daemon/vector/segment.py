@@ -10,6 +10,9 @@ features that matter at its border, and only its centre is kept.
 The net runs on ONNX Runtime when it is installed (an ONNX copy is traced once per
 weights file and cached, see daemon/onnx_cache.py): 1.4-1.7x faster than eager torch
 on 2 CPU cores (benchmarks/bench_seg.py). DHI_SEG_BACKEND=torch keeps eager torch.
+On CUDA (`dhi serve --device cuda`, daemon/device.py) it runs as eager torch in fp16 instead:
+the ONNX Runtime we ship is the CPU build. `predict_batch` segments several images of one
+padded size in one forward pass (Studio mode's request batching, daemon/vector/ops.py).
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -45,21 +50,19 @@ class Segmenter:
     name: str = "seg"
     session: Any = None  # an ONNX Runtime session of the same net, when in use
     backend: str = "torch"
+    # The daemon device (and dtype) the eager net last followed, and where it is now: the
+    # net starts on the CPU in fp32 and moves once when `dhi serve --device` says otherwise.
+    _followed: tuple[str, str] = field(default=("cpu", "torch.float32"), init=False, repr=False)
+    _where: str = field(default="cpu", init=False, repr=False)
+    _dtype: Any = field(default=None, init=False, repr=False)  # None: fp32
+    _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @classmethod
     def load(cls, name: str = "seg", weights_dir: Path | None = None) -> Segmenter:
         """Load shipped weights by name (sha256 checked) and record the model's status."""
-        from daemon.models.seg_unet import NetConfigError, NetSpec, SegUNet, fuse_batchnorm
+        from daemon.models.seg_unet import fuse_batchnorm
 
-        try:
-            state, card = load_state(name, weights_dir)
-            spec = NetSpec.from_json(card.get("net", {}))
-            model = SegUNet(spec)
-            model.load_state_dict({k: v.float() for k, v in state.items()})
-        except (WeightsError, NetConfigError, RuntimeError, KeyError, TypeError) as exc:
-            reason = str(exc).splitlines()[0]
-            record(ModelStatus(name, "fp16", None, False, reason))
-            raise WeightsError(f"segmentation model {name!r} cannot be used: {reason}") from None
+        model, spec, card = load_net(name, weights_dir)
         model.eval()
         fuse_batchnorm(model)
         sha = card.get("sha256")
@@ -69,9 +72,13 @@ class Segmenter:
         return seg
 
     def attach_onnx(self) -> None:
-        """Run on ONNX Runtime from now on, unless it is missing or DHI_SEG_BACKEND=torch."""
-        from daemon import onnx_cache
+        """Run on ONNX Runtime from now on, unless it is missing or DHI_SEG_BACKEND=torch.
+        On CUDA the net moves to the GPU in fp16 instead (ONNX Runtime here is CPU-only)."""
+        from daemon import device, onnx_cache
 
+        if device.is_cuda():
+            self._on_device()
+            return
         if onnx_cache.backend_wanted("DHI_SEG_BACKEND") != "onnx":
             return
         try:
@@ -114,23 +121,95 @@ class Segmenter:
     def padded_shape(self, h: int, w: int) -> tuple[int, int]:
         return self.spec.valid_size(h), self.spec.valid_size(w)
 
-    def _run(self, gray: np.ndarray) -> np.ndarray:
+    # ---- device ---------------------------------------------------------------------------
+
+    def to_device(self, where: str, dtype: Any) -> None:
+        """Move the eager net to a device and dtype. Anywhere but the CPU in fp32 it runs as
+        eager torch (the ONNX session, fp32 on the CPU, is bypassed); its inputs follow and
+        its probabilities come back as fp32 numpy."""
+        import torch
+
+        with self._lock:
+            self.model.to(device=torch.device(where), dtype=dtype).eval()
+            self._where, self._dtype = where, dtype
+            if where == "cpu" and dtype == torch.float32:
+                self.backend = "onnxruntime" if self.session is not None else "torch"
+            else:
+                kind = "fp16" if dtype == torch.float16 else str(dtype).removeprefix("torch.")
+                self.backend = f"torch-{where}-{kind}"
+            self.card = {**self.card, "backend": self.backend}
+
+    def _on_device(self) -> None:
+        """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA. Lazy, so a
+        process that never segments never claims GPU memory."""
+        from daemon import device
+
+        want = (device.current(), str(device.dtype()))
+        if self._followed != want:
+            self.to_device(want[0], device.dtype())
+            self._followed = want
+
+    def _uses_onnx(self) -> bool:
+        return self.session is not None and self._where == "cpu" and self._dtype in (None, _fp32())
+
+    def _forward(self, canvases: np.ndarray) -> np.ndarray:
+        """(B, H, W) uint8 padded canvases -> (B, 3, H, W) fp32 class probabilities."""
         import torch
 
         from daemon.models.seg_unet import image_to_tensor
 
-        h, w = gray.shape
-        ph, pw = self.padded_shape(h, w)
-        canvas = np.full((ph, pw), 255, dtype=np.uint8)  # pad with blank paper
-        canvas[:h, :w] = gray
+        self._on_device()
         with torch.inference_mode():
-            x = image_to_tensor(torch.from_numpy(canvas))[None, None]
-            if self.session is not None:
+            if self._uses_onnx():
+                x = image_to_tensor(torch.from_numpy(canvases))[:, None]
                 logits = torch.from_numpy(self.session.run(None, {"x": x.numpy()})[0])
             else:
-                logits = self.model(x)
-            prob = torch.softmax(logits, dim=1)[0, :, :h, :w]
-        return prob.numpy().astype(np.float32)
+                # uint8 crosses to the device (a quarter of the bytes), is scaled there in
+                # fp32 as on the CPU, then cast to the net's dtype.
+                x = image_to_tensor(torch.from_numpy(canvases).to(self._where))[:, None]
+                logits = self.model(x.to(self._dtype or torch.float32)).float()
+            # Softmax in fp32: in fp16 the small classes' probabilities would lose digits.
+            prob = torch.softmax(logits, dim=1).cpu()
+        return prob.numpy()
+
+    def _run_many(self, grays: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Images of one padded size, padded with blank paper, in one forward pass."""
+        ph, pw = self.padded_shape(*grays[0].shape)
+        canvases = np.full((len(grays), ph, pw), 255, dtype=np.uint8)
+        for canvas, gray in zip(canvases, grays, strict=True):
+            if self.padded_shape(*gray.shape) != (ph, pw):
+                raise SegmentError(f"a {gray.shape} image does not pad to {ph}x{pw}")
+            canvas[: gray.shape[0], : gray.shape[1]] = gray
+        prob = self._forward(canvases)
+        return [
+            prob[i, :, : g.shape[0], : g.shape[1]].astype(np.float32) for i, g in enumerate(grays)
+        ]
+
+    def _run(self, gray: np.ndarray) -> np.ndarray:
+        return self._run_many([gray])[0]
+
+    def warm_up(self, side: int = 256, batch: int = 1) -> None:
+        """One forward pass at a typical size: CUDA initialises its context and picks its
+        kernels before the first artist waits."""
+        self._run_many([np.full((side, side), 255, np.uint8)] * batch)
+
+    def predict_batch(self, grays: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """`predict` for several images at once: those of one padded size that fit in a tile
+        go through the net as one batch; larger (tiled) images run one by one. Each image
+        gets what `predict` gives it alone, up to the float summation order of a batch."""
+        checked = [check_gray(g) for g in grays]
+        out: list[np.ndarray | None] = [None] * len(checked)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, gray in enumerate(checked):
+            h, w = gray.shape
+            if h <= TILE and w <= TILE:
+                groups.setdefault(self.padded_shape(h, w), []).append(i)
+            else:
+                out[i] = self.predict(gray)
+        for idx in groups.values():
+            for i, prob in zip(idx, self._run_many([checked[i] for i in idx]), strict=True):
+                out[i] = prob
+        return [p for p in out if p is not None]
 
     def predict(self, gray: np.ndarray) -> np.ndarray:
         gray = check_gray(gray)
@@ -150,6 +229,35 @@ class Segmenter:
         return out
 
 
+def load_net(name: str = "seg", weights_dir: Path | None = None) -> tuple[Any, Any, dict]:
+    """The net of shipped weights `name` (sha256 checked, weights_only), its spec and card;
+    a missing or broken file is recorded as unavailable and raises WeightsError."""
+    from daemon.models.seg_unet import NetConfigError, NetSpec, SegUNet
+
+    try:
+        state, card = load_state(name, weights_dir)
+        spec = NetSpec.from_json(card.get("net", {}))
+        model = SegUNet(spec)
+        model.load_state_dict({k: v.float() for k, v in state.items()})
+    except (WeightsError, NetConfigError, RuntimeError, KeyError, TypeError) as exc:
+        reason = str(exc).splitlines()[0]
+        record(ModelStatus(name, "fp16", None, False, reason))
+        raise WeightsError(f"segmentation model {name!r} cannot be used: {reason}") from None
+    return model, spec, card
+
+
+def check_weights(name: str = "seg", weights_dir: Path | None = None) -> bool:
+    """Load and verify the weights at daemon start so that `info` lists the model (or why it
+    is unavailable), without building the ONNX copy: the worker that first vectorises does."""
+    try:
+        _, _, card = load_net(name, weights_dir)
+    except WeightsError as exc:
+        log.warning("%s", exc)
+        return False
+    record(ModelStatus(name, card.get("variant", "fp16"), card.get("sha256"), True, "", card))
+    return True
+
+
 def check_gray(gray: Any) -> np.ndarray:
     """Accept H×W (or H×W×1) uint8; name what is wrong otherwise."""
     if not isinstance(gray, np.ndarray):
@@ -166,6 +274,33 @@ def check_gray(gray: Any) -> np.ndarray:
     if min(gray.shape) < 1:
         raise SegmentError(f"the image is empty ({gray.shape[0]}×{gray.shape[1]})")
     return np.ascontiguousarray(gray)
+
+
+def _fp32() -> Any:
+    import torch
+
+    return torch.float32
+
+
+@lru_cache(maxsize=4)
+def _card_spec(name: str) -> Any:
+    from daemon.models.seg_unet import NetConfigError, NetSpec
+    from daemon.weights import read_card
+
+    try:
+        return NetSpec.from_json(read_card(name).get("net", {}))
+    except (WeightsError, NetConfigError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def padded_shape_for(h: int, w: int, name: str = "seg") -> tuple[int, int] | None:
+    """The padded size the shipped net gives an h x w image, from its model card alone (no
+    weights loaded: the daemon computes batch keys with it); None without a usable card
+    or for an image large enough to run in tiles."""
+    spec = _card_spec(name)
+    if spec is None or h > TILE or w > TILE:
+        return None
+    return spec.valid_size(h), spec.valid_size(w)
 
 
 _DEFAULT: Segmenter | None = None

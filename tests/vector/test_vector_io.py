@@ -202,3 +202,6 @@ def test_vector_op_through_the_daemon(daemon, t_image: np.ndarray):
         with pytest.raises(DHIError) as err:
             client.call("vectorise", {}, buffers=[("image", np.zeros((32, 32, 1), np.uint8))])
         assert err.value.code == "bad_input" and "--invert" in err.value.message
+        # The daemon checked the shipped weights at start (the net itself runs in a worker).
+        models = {m["name"]: m for m in client.call("info").result["models"]}
+        assert models["seg"]["available"] is True and models["seg"]["sha256"]

@@ -109,7 +109,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--model",
         action="append",
         required=True,
-        help="shipped weights name (hatch_dm) or CHECKPOINT[:RUN] (run gan|l1); repeatable",
+        help="shipped weights name (hatch_dm), `shipped` (every shipped variant) or "
+        "CHECKPOINT[:RUN] (run gan|l1); repeatable",
     )
     p.add_argument("--label", action="append", help="table label per --model (default: derived)")
     p.add_argument("--data", default="data/shad3s", help="SHAD3S data root")
@@ -118,6 +119,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="runs/hatch_eval", help="folder for the table, grid, JSON")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for the timings")
     p.add_argument("--no-light", action="store_true", help="skip the light-consistency probe")
+    p.add_argument("--no-fid", action="store_true", help="skip FID/KID (the eval extra)")
     p.add_argument("--update-card", action="store_true", help="write metrics into the cards")
     p.add_argument("--curves", help="a run's metrics.jsonl: also plot its training curves")
     p.add_argument(

@@ -1,0 +1,80 @@
+"""`dhi eval-hatch` end to end on the committed fixture with a tiny trained and shipped model:
+Table 4.1 (with FID/KID or the reason it is missing), the light-consistency ceiling per shape,
+the Fig. 4.9 grid and the probe sheet."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import pytest
+
+from training.hatch import fid
+from training.hatch.cli import cmd_eval
+from training.hatch.light_consistency import SHAPES
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "shad3s"
+
+
+@pytest.mark.slow  # trains 2 tiny iterations, exports, times, hatches the probe 192 times
+def test_hatch_eval_shipped_variants_table_grid_and_ceiling(tmp_path: Path, monkeypatch) -> None:
+    import argparse
+
+    import daemon.weights
+    import training.hatch.export
+    from training.hatch.config import TrainConfig
+    from training.hatch.train import Trainer
+
+    cfg = TrainConfig.from_dict(
+        {
+            "data": str(FIXTURE),
+            "size": 64,
+            "batch": 2,
+            "iterations": 2,
+            "model": {"variant": "dm", "ngf": 8, "ndf": 8, "depth": 4},
+            "log_every": 1,
+            "sample_every": 0,
+            "ckpt_every": 2,
+            "threads": 1,
+        }
+    )
+    run = tmp_path / "run"
+    Trainer(cfg, run).train(show_progress=False)
+    wdir = tmp_path / "weights"
+    training.hatch.export.export(run / "ckpt_last.pt", "hatch_dm", weights_dir=wdir, command="t")
+    # the shipped weights are the lead's: every weights path of this test points into tmp_path
+    monkeypatch.setattr(daemon.weights, "WEIGHTS_DIR", wdir)
+    monkeypatch.setattr(training.hatch.export, "WEIGHTS_DIR", wdir)
+    out = tmp_path / "eval"
+    ns = argparse.Namespace(
+        model=["shipped"],
+        label=None,
+        data=str(FIXTURE),
+        split="test",
+        limit=4,
+        out=str(out),
+        threads=1,
+        no_light=False,
+        no_fid=False,
+        update_card=False,
+        curves=None,
+        texture_study=False,
+    )
+    assert cmd_eval(ns) == 0
+    table = (out / "table.md").read_text()
+    assert "| DM |" in table and "| SP | – | not shipped" in table and "| SE | – |" in table
+    assert "TAM ground truth (ceiling)" in table and "Inception score: not computed" in table
+    metrics = json.loads((out / "metrics.json").read_text())["DM"]
+    lc = metrics["light_consistency"]
+    assert set(lc["ground_truth_correlation"]) == {*SHAPES, "mean"}
+    assert lc["ground_truth_correlation"]["mean"] > 0.6 and lc["texture_origins"] == 8
+    assert all("ground_truth_correlation" in c for c in lc["per_case"].values())
+    if fid.availability() is None:
+        assert metrics["fid"] >= 0 and metrics["kid_std"] >= 0 and metrics["fid_samples"] == 4
+    else:
+        assert metrics["fid"] is None and "setup-eval.sh" in metrics["fid_status"]
+        assert "not available" in table
+    grid = cv2.imread(str(out / "grid.png"))
+    assert grid is not None and grid.shape[1] == 3 * (64 + 4)  # IN | DM | GT at 64²
+    assert cv2.imread(str(out / "light_dm.png")) is not None
