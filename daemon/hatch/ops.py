@@ -204,9 +204,20 @@ def resolve_texture(job: Job) -> tuple[np.ndarray, str]:
     if name not in tam.TEXTURE_SETS:
         raise BadInput(f'unknown texture "{name}"; bundled texture sets: {names}')
     try:
-        return np.asarray(tam.load_texture_set(name), np.uint8), name
+        return bundled_texture_set(name), name
     except Exception as exc:  # noqa: BLE001 - a damaged bundled set is reported, not raised
         raise BadInput(f'texture set "{name}" cannot be loaded: {exc}') from None
+
+
+@functools.lru_cache(maxsize=16)
+def bundled_texture_set(name: str) -> np.ndarray:
+    """A bundled set, decoded once: its four PNGs cost about a third of a 256² hatch.
+    Read-only, since every request shares it (a failed load is not cached)."""
+    from daemon.hatch import tam
+
+    arr = np.asarray(tam.load_texture_set(name), np.uint8)
+    arr.setflags(write=False)
+    return arr
 
 
 def canvas_limit(job: Job) -> int:
