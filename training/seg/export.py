@@ -33,6 +33,23 @@ def git_commit() -> str:
         return "unknown"
 
 
+def parent_training(path: Path) -> dict[str, Any]:
+    """What the checkpoint a run was fine-tuned from says about its own training."""
+    try:
+        ck = checkpoint.load(path)
+    except checkpoint.CheckpointError as exc:
+        return {"checkpoint": str(path), "error": str(exc)}
+    cfg = ck.get("config", {})
+    return {
+        "checkpoint": str(path),
+        "run": cfg.get("run", {}).get("name"),
+        "steps": ck.get("step"),
+        "wall_minutes": round(ck.get("elapsed_s", 0.0) / 60, 1),
+        "optimiser": cfg.get("optim", {}),
+        "validation_best": ck.get("best", {}),
+    }
+
+
 def export(
     ck_path: Path, name: str, eval_json: Path | None, command: str, out_dir: Path = WEIGHTS_DIR
 ) -> dict[str, Any]:
@@ -82,6 +99,12 @@ def export(
         },
         "command": command,
         "commit": git_commit(),
+        # A fine-tuned run starts from another run's weights: record that run too.
+        **(
+            {"init_from": parent_training(Path(init))}
+            if (init := cfg.get("run", {}).get("init_from"))
+            else {}
+        ),
         "metrics": metrics,
         "targets": {
             k: {"goal": v, "measured": overall.get(k), "met": bool(overall.get(k, 0) >= v)}
