@@ -26,6 +26,7 @@ demo: $(STAMP)
 	$(BIN)/python -m daemon.demo --out out
 
 test: system-deps $(STAMP)
+	bash scripts/setup-eval.sh  # after the venv: the FID/KID extra that eval tests use
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -m "not slow" tests
