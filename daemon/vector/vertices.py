@@ -10,6 +10,7 @@ threshold at half the island's peak separates, and every pixel goes to the neare
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -170,6 +171,12 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
     order = np.argsort(comp, kind="stable")
     starts = np.searchsorted(comp[order], np.arange(n_comp + 1))
     arcs: list[_Arc] = []
+    extra_nodes: list[np.ndarray] = []
+
+    def node_at(e: int) -> int | None:
+        k = int(near_node[rows[e], cols[e]])
+        return k - 1 if k > 0 else None
+
     for c in range(n_comp):
         members = order[starts[c] : starts[c + 1]]
         first = int(members[0])
@@ -185,13 +192,99 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
         while walk[-1] != a:
             walk.append(int(pred[walk[-1]]))
         walk_arr = np.asarray(walk)
-        path = np.stack([cols[walk_arr], rows[walk_arr]], axis=1).astype(np.float32)
-        ends: list[int | None] = []
-        for e in (walk_arr[0], walk_arr[-1]):
-            k = int(near_node[rows[e], cols[e]])
-            ends.append(k - 1 if k > 0 else None)
-        arcs.append(_Arc(path, closed, (ends[0], ends[1])))
+        left = _off_walk(graph, members, walk_arr)
+        if closed or not left:
+            path = np.stack([cols[walk_arr], rows[walk_arr]], axis=1).astype(np.float32)
+            arcs.append(_Arc(path, closed, (node_at(walk_arr[0]), node_at(walk_arr[-1]))))
+            continue
+        # The longest path missed part of the piece: a junction the crossing number did not
+        # see (two lines merging at a shallow angle, the loop of a "6"). Each missed branch
+        # becomes an arc of its own, and the walk is cut where it attaches: a new node.
+        cut_at: dict[int, int] = {}  # walk position -> node index
+        pos = {int(v): k for k, v in enumerate(walk_arr)}
+        for branch, attach in left:
+            ends_b: list[int | None] = []
+            for e, w in ((branch[0], attach[0]), (branch[-1], attach[1])):
+                if w is None:
+                    ends_b.append(node_at(e))
+                    continue
+                k = pos[w]
+                if k not in cut_at:
+                    cut_at[k] = n_nodes + len(extra_nodes)
+                    extra_nodes.append(np.array([cols[w], rows[w]], np.float32))
+                ends_b.append(cut_at[k])
+            path = np.stack([cols[branch], rows[branch]], axis=1).astype(np.float32)
+            arcs.append(_Arc(path, False, (ends_b[0], ends_b[1])))
+        bounds = sorted(cut_at)
+        pieces = np.split(np.arange(len(walk_arr)), bounds)
+        for k, piece in enumerate(pieces):
+            # each piece runs up to and including the next cut pixel: pieces share it
+            idx = piece if k == len(bounds) else np.concatenate([piece, [bounds[k]]])
+            if len(idx) < 2:
+                continue
+            lo = node_at(walk_arr[idx[0]]) if k == 0 else cut_at[bounds[k - 1]]
+            hi = cut_at[bounds[k]] if k < len(bounds) else node_at(walk_arr[idx[-1]])
+            seg = walk_arr[idx]
+            path = np.stack([cols[seg], rows[seg]], axis=1).astype(np.float32)
+            arcs.append(_Arc(path, False, (lo, hi)))
+    if extra_nodes:
+        nodes = np.concatenate([nodes.reshape(-1, 2), np.stack(extra_nodes)]).astype(np.float32)
     return arcs, nodes
+
+
+def _off_walk(
+    graph: Any, members: np.ndarray, walk: np.ndarray, min_pixels: int = 4
+) -> list[tuple[np.ndarray, tuple[int | None, int | None]]]:
+    """Branches of a skeleton piece that its longest path ``walk`` leaves out.
+
+    Each as (ordered pixels, (walk pixel its first end touches, walk pixel its last end
+    touches)), None where an end is free. Branches shorter than ``min_pixels`` are
+    staircase corners of the thinning, not lines.
+    """
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    on_walk = np.zeros(graph.shape[0], bool)
+    on_walk[walk] = True
+    rest = members[~on_walk[members]]
+    if len(rest) < min_pixels:
+        return []
+    sub = graph[rest][:, rest]
+    n_sub, lab = connected_components(sub, directed=False)
+    out = []
+    for c in range(n_sub):
+        local = np.flatnonzero(lab == c)
+        if len(local) < min_pixels:
+            continue
+        order_, _ = breadth_first_order(sub, int(local[0]), directed=True)
+        a = int(order_[-1])
+        order_, pred = breadth_first_order(sub, a, directed=True)
+        b = int(order_[-1])
+        chain = [b]
+        while chain[-1] != a:
+            chain.append(int(pred[chain[-1]]))
+        branch = rest[np.asarray(chain)]
+
+        def touch(px: int) -> int | None:
+            nbrs = graph.indices[graph.indptr[px] : graph.indptr[px + 1]]
+            hits = nbrs[on_walk[nbrs]]
+            return int(hits[0]) if len(hits) else None
+
+        out.append((branch, (touch(int(branch[0])), touch(int(branch[-1])))))
+    return out
+
+
+def _simplify(path: np.ndarray, tolerance: float, closed: bool) -> np.ndarray:
+    """Douglas-Peucker of a traced path. A path that returns to where it started (a loop
+    from a junction back to it, as in a "6") is split at its farthest point first: measured
+    from a zero-length chord, the whole loop would otherwise collapse onto its two ends."""
+    pts = path.astype(np.float32)
+    if not closed and len(pts) > 3 and float(np.hypot(*(pts[0] - pts[-1]))) < 2.0:
+        far = int(np.argmax(np.hypot(*(pts - pts[0]).T)))
+        if 0 < far < len(pts) - 1:
+            a = cv2.approxPolyDP(pts[: far + 1].reshape(-1, 1, 2), tolerance, False)
+            b = cv2.approxPolyDP(pts[far:].reshape(-1, 1, 2), tolerance, False)
+            return np.concatenate([a.reshape(-1, 2), b.reshape(-1, 2)[1:]])
+    return cv2.approxPolyDP(pts.reshape(-1, 1, 2), tolerance, closed).reshape(-1, 2)
 
 
 @dataclass
@@ -307,9 +400,7 @@ def chain_vertices(
                 continue  # a thinning spur
         if len(path) < 2:
             continue
-        poly = cv2.approxPolyDP(
-            path.astype(np.float32).reshape(-1, 1, 2), tolerance, closed
-        ).reshape(-1, 2)
+        poly = _simplify(path, tolerance, closed)
         if closed and len(poly) < 3:
             poly = path[np.linspace(0, len(path) - 1, 4)[:3].astype(int)]
         free_ends = (

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from vector_helpers import draw
 
 from daemon.plot.strokes import graph_to_strokes
@@ -15,6 +16,7 @@ from daemon.vector.graph import (
     masks_from_labels,
     vectorise_masks,
 )
+from daemon.vector.metrics import resample
 from daemon.vector.vertices import find_vertices, island_radii
 
 
@@ -152,3 +154,24 @@ def test_vector_feedback_removes_an_edge_without_ink():
 def test_vector_euler_stroke_counts(edges, strokes):
     verts = np.random.default_rng(0).uniform(0, 100, (5, 2))
     assert len(graph_to_strokes(verts, edges)) == strokes
+
+
+def test_vector_a_junction_the_vertex_mask_misses_still_traces_the_whole_loop():
+    # A held-out kanji shaped like a "6": its tail runs into its loop at a shallow angle,
+    # where thinning leaves no clean branch pixel. With the junction's vertex disc taken out
+    # of the masks (a segmenter that missed it), the loop must still be traced all the way
+    # round, not dropped with the part of the piece that its longest path leaves out.
+    from training.lines.sample import make_sample
+
+    s = make_sample("kanjivg", "test", 0, size=512, pen_width=2.0)
+    junction = [v for v, k in zip(s.vertices, s.kinds, strict=True) if k == "cross"]
+    assert junction, "the fixture drawing changed: it should have its T-junction"
+    labels = s.labels.copy()
+    x, y = junction[0]
+    yy, xx = np.mgrid[: labels.shape[0], : labels.shape[1]]
+    labels[((xx - x) ** 2 + (yy - y) ** 2 <= 16) & (labels == 2)] = 1  # the missed vertex
+    g = vectorise_masks(s.image, masks_from_labels(labels), VectorParams(pen_width=2.0))
+    truth = resample([np.asarray(st, np.float64) for st in s.strokes])
+    traced = resample([g.vertices[[a, b]] for a, b in g.edges])
+    dist, _ = cKDTree(traced).query(truth)
+    assert float(np.mean(dist <= 1.5)) > 0.97, f"{np.mean(dist <= 1.5):.2f} of the drawing traced"
