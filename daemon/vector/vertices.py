@@ -107,7 +107,7 @@ class _Arc:
     nodes: tuple[int | None, int | None]  # branch node at each end, if any
 
 
-def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
+def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], np.ndarray]:
     """Cut a one-pixel skeleton at its branch pixels into ordered arcs.
 
     Returns the arcs and the branch nodes (M, 2) (x, y): each 8-connected cluster of pixels
@@ -192,7 +192,7 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
         while walk[-1] != a:
             walk.append(int(pred[walk[-1]]))
         walk_arr = np.asarray(walk)
-        left = _off_walk(graph, members, walk_arr)
+        left = _off_walk(graph, members, walk_arr, max(4, int(np.ceil(min_branch))))
         if closed or not left:
             path = np.stack([cols[walk_arr], rows[walk_arr]], axis=1).astype(np.float32)
             arcs.append(_Arc(path, closed, (node_at(walk_arr[0]), node_at(walk_arr[-1]))))
@@ -201,8 +201,17 @@ def _trace(skeleton: np.ndarray) -> tuple[list[_Arc], np.ndarray]:
         # see (two lines merging at a shallow angle, the loop of a "6"). Each missed branch
         # becomes an arc of its own, and the walk is cut where it attaches: a new node.
         cut_at: dict[int, int] = {}  # walk position -> node index
+        walk_tree = None
         pos = {int(v): k for k, v in enumerate(walk_arr)}
         for branch, attach in left:
+            if attach[0] is not None and attach[1] is not None:
+                # Both ends on the walk: a real loop (the "6") strays far from the walk; a
+                # second pixel path through the same thick ink stays within a pen width.
+                if walk_tree is None:
+                    walk_tree = cKDTree(np.stack([cols[walk_arr], rows[walk_arr]], axis=1))
+                away, _ = walk_tree.query(np.stack([cols[branch], rows[branch]], axis=1))
+                if float(away.max()) <= min_branch:
+                    continue
             ends_b: list[int | None] = []
             for e, w in ((branch[0], attach[0]), (branch[-1], attach[1])):
                 if w is None:
@@ -344,7 +353,7 @@ def chain_vertices(
     # Thinning bends a line's last pen/2 px towards a corner of its flat end: corners that
     # close to an island or to a free end are artefacts, not curvature.
     hook = max(pen_width / 2, grow) + min_gap
-    arcs, nodes = _trace(skeleton)
+    arcs, nodes = _trace(skeleton, min_branch=pen_width + 2.0)
     pts: list[np.ndarray] = []
     traces: list[list[int]] = []  # vertex indices along each trace
 
