@@ -154,11 +154,11 @@ def potrace_outline(gray: np.ndarray) -> Drawing:
 # ---- the run --------------------------------------------------------------------------------
 
 
-def drawings(per_source: int, pens: tuple[float, ...]):
-    from training.lines.sample import SOURCES, make_sample
+def drawings(per_source: int, pens: tuple[float, ...], sources: tuple[str, ...]):
+    from training.lines.sample import make_sample
 
     for pen in pens:
-        for source in SOURCES:
+        for source in sources:
             for index in range(per_source):
                 yield pen, make_sample(source, "test", index, size=512, pen_width=pen)
 
@@ -195,13 +195,17 @@ def methods(seg) -> dict[str, Callable]:
     return out
 
 
-def quality_table(per_source: int, pens: tuple[float, ...]) -> list[str]:
+def quality_table(
+    per_source: int,
+    pens: tuple[float, ...],
+    sources: tuple[str, ...] = ("hershey", "kanjivg", "doodle"),
+) -> list[str]:
     seg = default_segmenter()
     ms = methods(seg)
     scores: dict[tuple[str, float], list[dict]] = {}
     times: dict[tuple[str, float], list[float]] = {}
     guo_hall(np.full((16, 16), 255, np.uint8) - np.eye(16, dtype=np.uint8) * 255)  # JIT warm-up
-    samples = list(drawings(per_source, pens))
+    samples = list(drawings(per_source, pens, sources))
     from tqdm import tqdm
 
     for pen, s in tqdm(samples, unit="drawing", file=sys.stderr):
@@ -214,8 +218,8 @@ def quality_table(per_source: int, pens: tuple[float, ...]) -> list[str]:
             times.setdefault((name, pen), []).append(time.perf_counter() - t0)
             scores.setdefault((name, pen), []).append(evaluate(pred, gt))
     lines = [
-        f"Held-out test split, 512², {per_source} drawings per source per pen width "
-        f"({3 * per_source} per width); segmenter: "
+        f"Held-out test split, 512², {per_source} drawings per source ({', '.join(sources)}) "
+        f"per pen width ({len(sources) * per_source} per width); segmenter: "
         + (
             "U-Net daemon/weights/seg.pt" if seg is not None else "none installed (classical masks)"
         ),
@@ -295,12 +299,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_bench.md")
     parser.add_argument("--no-speed", action="store_true")
     parser.add_argument(
+        "--sources", default="hershey,kanjivg,doodle", help="comma-separated line sources"
+    )
+    parser.add_argument(
         "--full", action="store_true", help="also time naive inference at 500 vertices (minutes)"
     )
     args = parser.parse_args(argv)
     cmd = " ".join(["python benchmarks/bench_vectorise.py", *(argv or sys.argv[1:])])
     lines = ["# Vectoriser benchmark", "", f"`{cmd}`", ""]
-    lines += quality_table(args.per_source, tuple(args.pens))
+    sources = tuple(x for x in args.sources.split(",") if x)
+    bad = [x for x in sources if x not in ("hershey", "kanjivg", "doodle")]
+    if bad or not sources:
+        parser.error(f"--sources: unknown {bad or 'empty'}; use hershey, kanjivg, doodle")
+    lines += quality_table(args.per_source, tuple(args.pens), sources)
     if not args.no_speed:
         lines += speed_table((50, 200, 500) if args.full else (50, 200))
     text = "\n".join(lines) + "\n"
