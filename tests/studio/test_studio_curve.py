@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from studio_harness import make_keys, run_dhi, run_serve
+from studio_harness import isolate_client_config, make_keys, run_dhi, run_serve, start_curve_daemon
 
 from daemon import security
 from daemon.client import Client, ClientConfigError, DaemonUnavailable
@@ -16,21 +16,14 @@ from daemon.client import Client, ClientConfigError, DaemonUnavailable
 
 @pytest.fixture(autouse=True)
 def no_user_config(monkeypatch, tmp_path):
-    # The tests' clients must not pick up keys from the machine's own config.
-    monkeypatch.setenv("DHI_CLIENT_CONFIG", str(tmp_path / "no-such-client.toml"))
-    monkeypatch.delenv("DHI_SERVER_KEY", raising=False)
-    monkeypatch.delenv("DHI_CLIENT_KEY", raising=False)
+    isolate_client_config(monkeypatch, tmp_path)
 
 
 @pytest.fixture(scope="module")
 def curve_daemon(tmp_path_factory):
-    from daemon_harness import start_daemon, stop_daemon
+    from daemon_harness import stop_daemon
 
-    tmp = tmp_path_factory.mktemp("curve")
-    keys = make_keys(tmp)
-    d = start_daemon(tmp, "--curve-dir", str(keys.curve_dir), "--procs", "0")
-    d.keys = keys
-    d.tmp = tmp
+    d = start_curve_daemon(tmp_path_factory.mktemp("curve"))
     yield d
     stop_daemon(d)
 

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from studio_harness import make_keys
+from studio_harness import isolate_client_config, start_curve_daemon
 
 from daemon import security
 from gimp_plugin.dhi.dhi_client import (
@@ -27,20 +27,14 @@ REMOTE = "tcp://192.0.2.1:5555"
 
 @pytest.fixture(autouse=True)
 def no_user_config(monkeypatch, tmp_path):
-    # The plug-in must not pick up keys from the machine's own config during tests.
-    monkeypatch.setenv("DHI_CLIENT_CONFIG", str(tmp_path / "no-such-client.toml"))
-    monkeypatch.delenv("DHI_SERVER_KEY", raising=False)
-    monkeypatch.delenv("DHI_CLIENT_KEY", raising=False)
+    isolate_client_config(monkeypatch, tmp_path)
 
 
 @pytest.fixture(scope="module")
 def curve_daemon(tmp_path_factory):
-    from daemon_harness import start_daemon, stop_daemon
+    from daemon_harness import stop_daemon
 
-    tmp = tmp_path_factory.mktemp("gimp-curve")
-    keys = make_keys(tmp)
-    d = start_daemon(tmp, "--curve-dir", str(keys.curve_dir), "--procs", "0")
-    d.keys = keys
+    d = start_curve_daemon(tmp_path_factory.mktemp("gimp-curve"))
     yield d
     stop_daemon(d)
 

@@ -4,10 +4,9 @@ gets alone, and a bad request in the batch gets its own error."""
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
+from studio_harness import concurrent_calls
 
 from daemon import weights
 from daemon.client import Client, DHIError
@@ -55,28 +54,13 @@ def test_batched_vectorise_equals_unbatched(segd):
     jobs[9] = (ARGS, np.full((128, 128, 1), 255, np.uint8))  # a blank page: bad input
     with Client(segd.endpoint, timeout=180) as c:  # the worker loads the net once, first
         c.call("vectorise", ARGS, [("image", jobs[0][1])])
-    got: dict[int, object] = {}
-    lock = threading.Lock()
-    go = threading.Barrier(len(jobs))
-
-    def artist(k: int) -> None:
-        args, img = jobs[k]
-        with Client(segd.endpoint, timeout=180) as c:
-            c.ensure_connected()
-            go.wait(30)
-            try:
-                r = c.call("vectorise", args, [("image", img)])
-                out: object = (r.result, {n: np.asarray(b).copy() for n, b in r.buffers.items()})
-            except DHIError as exc:
-                out = exc
-            with lock:
-                got[k] = out
-
-    threads = [threading.Thread(target=artist, args=(k,)) for k in jobs]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(240)
+    got = concurrent_calls(
+        segd.endpoint,
+        "vectorise",
+        jobs,
+        180,
+        lambda r: (r.result, {n: np.asarray(b).copy() for n, b in r.buffers.items()}),
+    )
     assert isinstance(got[9], DHIError) and got[9].code == "bad_input", got[9]
     assert "blank" in got[9].message
     batched = {k: v for k, v in got.items() if k != 9}

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 import zmq
+from studio_harness import concurrent_calls
 
 from daemon.client import Client, DHIError, Progress
 from daemon.weights import WEIGHTS_DIR
@@ -108,28 +109,13 @@ def test_batched_hatch_equals_unbatched(procd):
     jobs[9] = ({**LIGHT, "masks": True}, contour(128, 128, 0))  # DM has no masks: bad input
     with Client(procd.endpoint, timeout=120) as c:  # warm-up: the worker's model is loaded
         c.call("hatch", {**LIGHT, "seed": 0}, [("image", jobs[0][1])])
-    got: dict[int, object] = {}
-    lock = threading.Lock()
-    go = threading.Barrier(len(jobs))
-
-    def artist(k: int) -> None:
-        args, img = jobs[k]
-        with Client(procd.endpoint, timeout=120) as c:
-            c.ensure_connected()
-            go.wait(30)
-            try:
-                r = c.call("hatch", args, [("image", img)])
-                out: object = (r.result, np.asarray(r.buffers["layer"]).copy())
-            except DHIError as exc:
-                out = exc
-            with lock:
-                got[k] = out
-
-    threads = [threading.Thread(target=artist, args=(k,)) for k in jobs]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(180)
+    got = concurrent_calls(
+        procd.endpoint,
+        "hatch",
+        jobs,
+        120,
+        lambda r: (r.result, np.asarray(r.buffers["layer"]).copy()),
+    )
     assert isinstance(got[9], DHIError) and got[9].code == "bad_input", got[9]
     assert "masks" in got[9].message
     batched = {k: v for k, v in got.items() if k != 9}
