@@ -105,8 +105,13 @@ def test_feed_hold_pauses_and_resume_finishes() -> None:
         assert result.acked == len(program.lines)
         assert states and states[0].startswith("<Hold:0")
         assert acked_while_paused[0] == acked_while_paused[1]  # nothing ran while held
-        # While held GRBL parses nothing, so character counting filled the buffer to its budget.
-        assert 110 <= emu.max_rx_fill <= 125
+        # While held GRBL parses nothing, so character counting filled the buffer to its
+        # budget: it stops when the next line no longer fits, so within one line of it.
+        from daemon.plot.grbl import RX_BUFFER, SAFETY_MARGIN
+
+        budget = RX_BUFFER - SAFETY_MARGIN
+        longest = max(len(ln.encode()) + 1 for ln in program.lines)
+        assert budget - longest < emu.max_rx_fill <= budget
         assert b"!" in emu.log.realtime and b"~" in emu.log.realtime
         assert emu.log.lines == [as_grbl_sees_it(ln) for ln in program.lines]
         assert emu.overflow_bytes == 0
