@@ -282,20 +282,6 @@ def _off_walk(
     return out
 
 
-def _simplify(path: np.ndarray, tolerance: float, closed: bool) -> np.ndarray:
-    """Douglas-Peucker of a traced path. A path that returns to where it started (a loop
-    from a junction back to it, as in a "6") is split at its farthest point first: measured
-    from a zero-length chord, the whole loop would otherwise collapse onto its two ends."""
-    pts = path.astype(np.float32)
-    if not closed and len(pts) > 3 and float(np.hypot(*(pts[0] - pts[-1]))) < 2.0:
-        far = int(np.argmax(np.hypot(*(pts - pts[0]).T)))
-        if 0 < far < len(pts) - 1:
-            a = cv2.approxPolyDP(pts[: far + 1].reshape(-1, 1, 2), tolerance, False)
-            b = cv2.approxPolyDP(pts[far:].reshape(-1, 1, 2), tolerance, False)
-            return np.concatenate([a.reshape(-1, 2), b.reshape(-1, 2)[1:]])
-    return cv2.approxPolyDP(pts.reshape(-1, 1, 2), tolerance, closed).reshape(-1, 2)
-
-
 @dataclass
 class Chains:
     """Degree-2 chain vertices and the pairs they may form (their trace neighbours)."""
@@ -409,7 +395,9 @@ def chain_vertices(
                 continue  # a thinning spur
         if len(path) < 2:
             continue
-        poly = _simplify(path, tolerance, closed)
+        poly = cv2.approxPolyDP(
+            path.astype(np.float32).reshape(-1, 1, 2), tolerance, closed
+        ).reshape(-1, 2)
         if closed and len(poly) < 3:
             poly = path[np.linspace(0, len(path) - 1, 4)[:3].astype(int)]
         free_ends = (
