@@ -75,6 +75,31 @@ def test_hatchmodel_real_training_steps_lower_the_loss(tmp_path: Path, variant: 
     assert last["l1"] < first["l1"]
 
 
+def test_hatchmodel_gan_losses_match_hand_computed_values(tmp_path: Path) -> None:
+    logits = torch.tensor([[0.0, 2.0], [-1.0, 0.5]])
+    vanilla = Trainer(tiny_config(), tmp_path / "a")
+    # BCE with logits against "real": mean of log(1 + e^-x)
+    want = np.mean([np.log1p(np.exp(-v)) for v in (0.0, 2.0, -1.0, 0.5)])
+    assert float(vanilla.gan_loss(logits, True)) == pytest.approx(want, rel=1e-6)
+    ls = Trainer(tiny_config(gan_mode="lsgan"), tmp_path / "b")
+    assert float(ls.gan_loss(logits, True)) == pytest.approx((1 + 1 + 4 + 0.25) / 4)
+    assert float(ls.gan_loss(logits, False)) == pytest.approx((0 + 4 + 1 + 0.25) / 4)
+    with pytest.raises(ConfigError, match="gan_mode"):
+        tiny_config(gan_mode="wgan")
+
+
+@pytest.mark.slow  # real training steps
+def test_hatchmodel_lsgan_steps_lower_the_loss(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    trainer = Trainer(tiny_config(gan_mode="lsgan", lr=1e-3), tmp_path / "run")
+    batch = trainer._tensors(trainer.data.batch([0, 1]))
+    run = trainer.runs[0]
+    first = trainer.step_run(run, batch)
+    for _ in range(14):
+        last = trainer.step_run(run, batch)
+    assert last["l1"] < first["l1"] and np.isfinite(last["d"]) and np.isfinite(last["g_adv"])
+
+
 def test_hatchmodel_curriculum_goes_from_one_to_six_solids(tmp_path: Path) -> None:
     trainer = Trainer(tiny_config(iterations=60), tmp_path / "run")
     stages = []

@@ -16,7 +16,8 @@ from pathlib import Path
 
 def _overrides(ns: argparse.Namespace) -> dict:
     o = {}
-    for key in ("variant", "data", "iterations", "max_minutes", "batch", "size", "threads"):
+    keys = ("variant", "data", "iterations", "max_minutes", "batch", "size", "threads", "gan_mode")
+    for key in keys:
         v = getattr(ns, key, None)
         if v is not None:
             o[key] = v
@@ -52,6 +53,12 @@ def train_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=int)
     p.add_argument("--size", type=int)
     p.add_argument("--threads", type=int)
+    p.add_argument(
+        "--gan-mode",
+        choices=["vanilla", "lsgan"],
+        dest="gan_mode",
+        help="adversarial loss: BCE (the seed's) or least squares; may change on resume",
+    )
     p.add_argument(
         "--baseline",
         action=argparse.BooleanOptionalAction,

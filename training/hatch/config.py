@@ -36,6 +36,7 @@ class TrainConfig:
     beta1: float = 0.5
     beta2: float = 0.999
     lambda_l1: float = 100.0
+    gan_mode: str = "vanilla"  # "vanilla" (BCE, the seed's) or "lsgan" (least squares)
     gan: bool = True  # False: the plain L1-only U-Net
     baseline: bool = False  # also train an L1-only twin of G on the very same batches
     # schedule
@@ -86,6 +87,8 @@ class TrainConfig:
             raise ConfigError("curriculum must list max solid counts in [1, 6], e.g. [1, 2, 3]")
         if self.texture_windows not in ("aligned", "random"):
             raise ConfigError('texture_windows must be "aligned" or "random"')
+        if self.gan_mode not in ("vanilla", "lsgan"):
+            raise ConfigError(f'gan_mode must be "vanilla" or "lsgan", not {self.gan_mode!r}')
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError('device must be "auto", "cpu" or "cuda"')
 

@@ -6,7 +6,9 @@ iteration, elapsed time, RNG), `metrics.jsonl` (one line per logged step),
 ground truth) and `config.toml`-equivalent `config.json`.
 
 Losses follow pix2pix/SHAD3S: vanilla GAN (BCE with logits) on a conditional 70x70
-PatchGAN, plus lambda_L1 * L1 (100). For SP/SE the mask and sketch terms are summed
+PatchGAN, plus lambda_L1 * L1 (100). `gan_mode = "lsgan"` swaps BCE for least squares
+(pix2pix's --gan_mode lsgan): when D wins outright, BCE's generator term saturates and its
+gradient only fights L1, while the squared error keeps pulling fakes towards "real". For SP/SE the mask and sketch terms are summed
 (Eq. 4.5-4.6). With `baseline = true` an L1-only twin of the generator trains on the
 very same batches, so the "GAN vs plain U-Net" comparison has an equal budget.
 
@@ -164,6 +166,13 @@ class Trainer:
             t["masks"] = b["masks"]
         return t
 
+    def gan_loss(self, logits: torch.Tensor, real: bool) -> torch.Tensor:
+        """The adversarial loss of PatchGAN logits against "real" (1) or "fake" (0)."""
+        target = torch.full_like(logits, 1.0 if real else 0.0)
+        if self.cfg.gan_mode == "lsgan":
+            return F.mse_loss(logits, target)
+        return F.binary_cross_entropy_with_logits(logits, target)
+
     def step_run(self, run: Run, b: dict[str, torch.Tensor]) -> dict[str, float]:
         cfg = self.cfg
         run.gen.train()
@@ -180,8 +189,7 @@ class Trainer:
                 fake_logits = run.disc(key, cond, out[key].detach())
                 real_logits = run.disc(key, cond, real)
                 loss_d = loss_d + 0.5 * (
-                    F.binary_cross_entropy_with_logits(fake_logits, torch.zeros_like(fake_logits))
-                    + F.binary_cross_entropy_with_logits(real_logits, torch.ones_like(real_logits))
+                    self.gan_loss(fake_logits, False) + self.gan_loss(real_logits, True)
                 )
             run.opt_d.zero_grad(set_to_none=True)
             loss_d.backward()
@@ -197,7 +205,7 @@ class Trainer:
             adv = torch.zeros((), device=self.device)
             for key in targets:
                 logits = run.disc(key, disc.conditions(key, b, out), out[key])
-                adv = adv + F.binary_cross_entropy_with_logits(logits, torch.ones_like(logits))
+                adv = adv + self.gan_loss(logits, True)
             for p in run.disc.parameters():
                 p.requires_grad_(True)
             loss_g = loss_g + adv
@@ -378,6 +386,7 @@ class Trainer:
                         "stage_max_solids": self.stage(),
                         "pool": int(len(pool)),
                         "lr": lr,
+                        "gan_mode": cfg.gan_mode,
                         **{k: round(v, 5) for k, v in means.items()},
                     }
                 )
