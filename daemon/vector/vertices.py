@@ -184,6 +184,14 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
         closed = bool(np.all(degree[members] == 2)) and len(members) >= 4 and touching.max() == 0
         # The graph holds both directions of every link, so the directed search is the
         # undirected one without scipy symmetrising the whole graph on every call.
+        if closed:
+            # A ring: its longest path is only half of it, so walk all the way round.
+            ring_walk = _ring_order(graph, first, len(members))
+            if ring_walk is not None:
+                path = np.stack([cols[ring_walk], rows[ring_walk]], axis=1).astype(np.float32)
+                arcs.append(_Arc(path, True, (None, None)))
+                continue
+            closed = False  # not a simple ring after all (a pixel with 3 links): trace it
         nodes_order, _ = breadth_first_order(graph, first, directed=True)
         a = int(nodes_order[-1])
         nodes_order, pred = breadth_first_order(graph, a, directed=True)
@@ -239,6 +247,23 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     if extra_nodes:
         nodes = np.concatenate([nodes.reshape(-1, 2), np.stack(extra_nodes)]).astype(np.float32)
     return arcs, nodes
+
+
+def _ring_order(graph: Any, start: int, size: int) -> np.ndarray | None:
+    """The pixels of a closed one-pixel ring in order round it, or None if it is no ring."""
+    walk = [start]
+    prev = -1
+    cur = start
+    for _ in range(size):
+        nbrs = graph.indices[graph.indptr[cur] : graph.indptr[cur + 1]]
+        step = [int(v) for v in nbrs if v != prev]
+        if len(nbrs) != 2 or not step:
+            return None
+        prev, cur = cur, step[0]
+        if cur == start:
+            return np.asarray(walk) if len(walk) == size else None
+        walk.append(cur)
+    return None
 
 
 def _off_walk(

@@ -175,3 +175,28 @@ def test_vector_a_junction_the_vertex_mask_misses_still_traces_the_whole_loop():
     traced = resample([g.vertices[[a, b]] for a, b in g.edges])
     dist, _ = cKDTree(traced).query(truth)
     assert float(np.mean(dist <= 1.5)) > 0.97, f"{np.mean(dist <= 1.5):.2f} of the drawing traced"
+
+
+@pytest.mark.parametrize("pen", [2.0, 6.0])
+def test_vector_a_ring_without_vertices_is_traced_all_the_way_round(pen):
+    # An "O" drawn as one closed stroke has no vertex at all: its skeleton is a ring, whose
+    # longest path is only half of it. The whole ring must come out, as one closed stroke.
+    import cv2
+
+    img = np.full((256, 256), 255, np.uint8)
+    cv2.ellipse(img, (128, 128), (80, 50), 20, 0, 360, 0, int(pen), cv2.LINE_AA)
+    labels = np.where(img < 128, 1, 0).astype(np.uint8)  # all ink is edge: no vertex disc
+    g = vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=pen))
+    t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    a, b, rot = 80, 50, np.radians(20)
+    truth = np.stack(
+        [
+            128 + a * np.cos(t) * np.cos(rot) - b * np.sin(t) * np.sin(rot),
+            128 + a * np.cos(t) * np.sin(rot) + b * np.sin(t) * np.cos(rot),
+        ],
+        axis=1,
+    )
+    traced = resample([g.vertices[[a_, b_]] for a_, b_ in g.edges])
+    dist, _ = cKDTree(traced).query(truth)
+    assert float(np.mean(dist <= 1.5)) > 0.97, f"{np.mean(dist <= 1.5):.2f} of the ring traced"
+    assert len(g.strokes) == 1
