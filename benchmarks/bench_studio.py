@@ -15,7 +15,16 @@
    - end to end: a real `hatch` request on a 1024x1024 RGBA canvas (4 MiB in, a 4 MiB
      RGBA layer out), which is what an artist's GIMP sends;
    and, for scale, the raw XSalsa20-Poly1305 throughput of the libsodium that pyzmq's
-   libzmq uses, which bounds what CurveZMQ can cost (docs/studio.md, "CURVE overhead").
+   libzmq uses, which bounds what CurveZMQ can cost (docs/studio.md, "CURVE overhead");
+   - with per-buffer compression (protocol `codec`, zstd level 1 both ways): a real line
+     drawing (samples/lines/doodle_4_pen4.png scaled to 1024x1024 RGBA, alpha 255) and the
+     incompressible noise image, plain+zstd vs CURVE+zstd and plain-raw vs CURVE+zstd; plain
+     zstd/zlib vs plain raw on loopback (what `compress="auto"` avoids there), and the link
+     speed below which compressing pays (what "auto" does for remote endpoints);
+   - where `ip netns` is permitted (root): a client in a network namespace that this
+     benchmark makes, over a veth pair shaped with `tc ... tbf` to 100 Mbit/s and 1 Gbit/s
+     (and unshaped), CURVE raw vs CURVE+zstd: the measured version of that estimate. Traffic
+     goes only to that test-made namespace.
 
     python benchmarks/bench_studio.py [--full] [--only batching|curve]
 
@@ -25,10 +34,15 @@ The target for CURVE is <= 1.3x plain; both ratios are printed as measured.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import glob
+import ipaddress
+import json
 import os
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -46,7 +60,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from daemon_harness import start_daemon, stop_daemon  # noqa: E402
 
-from daemon import security  # noqa: E402
+from daemon import protocol, security  # noqa: E402
 from daemon.client import Client  # noqa: E402
 from daemon.weights import WEIGHTS_DIR  # noqa: E402
 
@@ -272,6 +286,315 @@ def sodium_mb_s(size: int = 4 << 20) -> tuple[str, float] | None:
     return lib.sodium_version_string().decode(), size / min(times) / 1e6
 
 
+def line_canvas(size: int = 1024) -> np.ndarray:
+    """A bundled line drawing (anti-aliased ink on white) scaled to size x size RGBA."""
+    grey = cv2.imread(str(ROOT / "samples" / "lines" / "doodle_4_pen4.png"), cv2.IMREAD_GRAYSCALE)
+    grey = cv2.resize(grey, (size, size), interpolation=cv2.INTER_LINEAR)
+    return np.dstack([grey, grey, grey, np.full_like(grey, 255)])
+
+
+def interleaved(fns: dict[str, Callable[[], None]], rounds: int) -> dict[str, float]:
+    """Median ms of each call, the calls alternating so outside load hits them alike."""
+    for go in fns.values():
+        go()  # warm-up
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(rounds):
+        for label, go in fns.items():
+            t0 = time.perf_counter()
+            go()
+            times[label].append(1000 * (time.perf_counter() - t0))
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def codec_ms(img: np.ndarray, codec: str, rounds: int = 5) -> tuple[float, float, int]:
+    """Best-of encode and decode ms for one buffer, and its compressed size."""
+    raw = memoryview(img).cast("B")
+    enc, dec = [], []
+    packed = b""
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        packed = protocol.compress_frame(codec, raw) or b""
+        enc.append(time.perf_counter() - t0)
+        if packed:
+            t0 = time.perf_counter()
+            protocol.decompress_frame(codec, packed, img.nbytes, "bench")
+            dec.append(time.perf_counter() - t0)
+    return 1000 * min(enc), 1000 * min(dec or [0.0]), len(packed) or img.nbytes
+
+
+def compression(
+    plain: Any, secure: Any, keys: dict[str, str], img: np.ndarray, quick: bool
+) -> None:
+    """Echo round trips with per-buffer compression, and what it buys on a real link."""
+    line = line_canvas()
+    rounds = 16 if quick else 40
+    clients = {
+        "plain raw": Client(plain.endpoint, timeout=300, compress="off"),
+        "plain zstd": Client(plain.endpoint, timeout=300, compress="zstd"),
+        "plain zlib": Client(plain.endpoint, timeout=300, compress="zlib"),
+        "CURVE raw": Client(secure.endpoint, timeout=300, compress="off", **keys),
+        "CURVE zstd": Client(secure.endpoint, timeout=300, compress="zstd", **keys),
+    }
+
+    def echo(c: Client, payload: np.ndarray) -> Callable[[], None]:
+        def go() -> None:
+            assert np.array_equal(
+                c.call("echo", {}, [("image", payload)]).buffers["image"], payload
+            )
+
+        return go
+
+    ms: dict[tuple[str, str], float] = {}
+    for name, payload in (("line", line), ("noise", img)):
+        labels = list(clients) if name == "line" else ["plain zstd", "CURVE zstd"]
+        got = interleaved({k: echo(clients[k], payload) for k in labels}, rounds)
+        ms.update({(name, k): v for k, v in got.items()})
+    for c in clients.values():
+        c.close()
+    sizes = {name: codec_ms(p, "zstd") for name, p in (("line", line), ("noise", img))}
+    zlib_line = codec_ms(line, "zlib")
+    print(
+        f"\nwith compression (protocol codec, zstd level {protocol.ZSTD_LEVEL}, both ways), "
+        "1024x1024 RGBA echo on loopback, medians"
+    )
+    print(
+        f"  line drawing: 4 MiB -> {sizes['line'][2] / 1e6:.2f} MB zstd "
+        f"({line.nbytes / sizes['line'][2]:.1f}x; encode {sizes['line'][0]:.1f} ms, decode "
+        f"{sizes['line'][1]:.1f} ms), {zlib_line[2] / 1e6:.2f} MB zlib (encode "
+        f"{zlib_line[0]:.1f} ms, decode {zlib_line[1]:.1f} ms); noise: incompressible, sent raw"
+    )
+    print(f"{'comparison':<44}{'base ms':>9}{'ms':>9}{'ratio':>8}  why")
+    rows = [
+        (
+            "line: CURVE+zstd vs plain+zstd",
+            ("line", "plain zstd"),
+            ("line", "CURVE zstd"),
+            "CURVE now encrypts ~1 MB, not 4 MiB, each way",
+        ),
+        (
+            "line: CURVE+zstd vs plain raw",
+            ("line", "plain raw"),
+            ("line", "CURVE zstd"),
+            "on loopback the codec costs more than the copy it saves",
+        ),
+        (
+            "line: CURVE+zstd vs CURVE raw",
+            ("line", "CURVE raw"),
+            ("line", "CURVE zstd"),
+            "the codec against the crypto it saves",
+        ),
+        (
+            "noise: CURVE+zstd vs plain+zstd",
+            ("noise", "plain zstd"),
+            ("noise", "CURVE zstd"),
+            "zstd gives up fast; 4 MiB crypto as raw",
+        ),
+        (
+            "line: plain+zstd vs plain raw (auto: off)",
+            ("line", "plain raw"),
+            ("line", "plain zstd"),
+            "why auto never compresses on loopback",
+        ),
+        (
+            "line: plain+zlib vs plain raw",
+            ("line", "plain raw"),
+            ("line", "plain zlib"),
+            "GIMP's fallback codec, slower still",
+        ),
+    ]
+    for label, base, new, why in rows:
+        b, n = ms[base], ms[new]
+        print(f"{label:<44}{b:>9.2f}{n:>9.2f}{n / b:>7.2f}x  {why}")
+    # What "auto" decides for remote endpoints (always CURVE): the loopback cost of the codec
+    # against the wire time it saves (two transfers per round trip). An estimate, labelled so.
+    saved = 2 * (line.nbytes - sizes["line"][2])
+    for label, raw_k, z_k in (
+        ("CURVE", "CURVE raw", "CURVE zstd"),
+        ("plain", "plain raw", "plain zstd"),
+    ):
+        extra = ms[("line", z_k)] - ms[("line", raw_k)]
+        if extra > 0:
+            print(
+                f"{label}: compression pays on links below {saved * 8 / extra / 1e3:.0f} Mbit/s "
+                f"on this CPU (+{extra:.1f} ms per round trip saves {saved / 1e6:.1f} MB of wire)"
+            )
+    for mbit in (100, 1000):
+        wire = {
+            k: 2 * n * 8 / (mbit * 1e3) for k, n in (("raw", line.nbytes), ("z", sizes["line"][2]))
+        }
+        p_raw = ms[("line", "plain raw")] + wire["raw"]
+        c_z = ms[("line", "CURVE zstd")] + wire["z"]
+        p_z = ms[("line", "plain zstd")] + wire["z"]
+        c_raw = ms[("line", "CURVE raw")] + wire["raw"]
+        print(
+            f"estimate at {mbit} Mbit/s (loopback median + wire time), line: plain raw "
+            f"{p_raw:.0f} ms, plain+zstd {p_z:.0f}, CURVE raw {c_raw:.0f}, CURVE+zstd {c_z:.0f} "
+            f"-> CURVE+zstd vs plain raw {c_z / p_raw:.2f}x, vs plain+zstd {c_z / p_z:.2f}x"
+        )
+    r1 = ms[("line", "CURVE zstd")] / ms[("line", "plain zstd")]
+    r2 = ms[("line", "CURVE zstd")] / ms[("line", "plain raw")]
+    print(
+        f"target <= 1.30x: line drawing CURVE+zstd vs plain+zstd {r1:.2f}x "
+        f"({'met' if r1 <= 1.3 else 'missed'}); CURVE+zstd vs plain raw on loopback {r2:.2f}x "
+        f"({'met' if r2 <= 1.3 else 'missed'}); raw noise CURVE vs plain: see the echo row above"
+    )
+
+
+NS_CLIENT = """
+import json, statistics, sys, time
+import numpy as np
+from daemon.client import Client
+endpoint, server_key, client_key, rounds = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+img = np.load(sys.argv[5])
+clients = {m: Client(endpoint, timeout=300, server_key=server_key, client_key=client_key,
+                     compress=m) for m in ("off", "zstd")}
+times = {m: [] for m in clients}
+for i in range(rounds + 1):
+    for m, c in clients.items():
+        t0 = time.perf_counter()
+        r = c.call("echo", {}, [("image", img)])
+        assert np.array_equal(r.buffers["image"], img)
+        if i:  # the first round connects and warms up
+            times[m].append(1000 * (time.perf_counter() - t0))
+print(json.dumps({m: statistics.median(v) for m, v in times.items()}))
+"""
+
+
+def _sh(*cmd: str) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
+
+
+@contextlib.contextmanager
+def veth_link() -> Any:
+    """A network namespace joined to this host by a veth pair on a free 10.253.x.y/30;
+    yields (namespace, host address, set_rate(mbit or None)), or None where not permitted."""
+    if shutil.which("ip") is None or shutil.which("tc") is None:
+        yield None
+        return
+    tag = str(os.getpid() % 100000)
+    ns, host_if, ns_if = f"dhi-bench-{tag}", f"dhib{tag}h", f"dhib{tag}n"
+    if _sh("ip", "netns", "add", ns).returncode != 0:
+        yield None
+        return
+    try:
+        used = []
+        for line in _sh("ip", "-4", "route", "show", "table", "all").stdout.splitlines():
+            words = [w for w in line.split() if w not in ("local", "broadcast")]
+            with contextlib.suppress(ValueError, IndexError):
+                used.append(ipaddress.ip_network(words[0], strict=False))
+        free = (
+            n
+            for n in ipaddress.ip_network("10.253.0.0/16").subnets(new_prefix=30)
+            if not any(n.overlaps(u) for u in used if u.prefixlen > 0)
+        )
+        net = next(free, None)
+        if net is None:
+            yield None
+            return
+        host_ip = str(list(net.hosts())[0])
+        ns_ip = str(list(net.hosts())[1])
+        in_ns = ("ip", "netns", "exec", ns)
+        for cmd in (
+            ("ip", "link", "add", host_if, "type", "veth", "peer", "name", ns_if),
+            ("ip", "link", "set", ns_if, "netns", ns),
+            ("ip", "addr", "add", f"{host_ip}/30", "dev", host_if),
+            ("ip", "link", "set", host_if, "up"),
+            (*in_ns, "ip", "addr", "add", f"{ns_ip}/30", "dev", ns_if),
+            (*in_ns, "ip", "link", "set", ns_if, "up"),
+            (*in_ns, "ip", "link", "set", "lo", "up"),
+        ):
+            if _sh(*cmd).returncode != 0:
+                yield None
+                return
+
+        def set_rate(mbit: int | None) -> None:
+            for pre, dev in (((), host_if), (in_ns, ns_if)):
+                _sh(*pre, "tc", "qdisc", "del", "dev", dev, "root")
+                if mbit is not None:  # a token bucket: the link's bandwidth, both ways
+                    burst = f"{max(64, mbit)}kb"
+                    tbf = ("tbf", "rate", f"{mbit}mbit", "burst", burst, "latency", "200ms")
+                    _sh(*pre, "tc", "qdisc", "add", "dev", dev, "root", *tbf)
+
+        yield ns, host_ip, set_rate
+    finally:
+        _sh("ip", "link", "del", host_if)
+        _sh("ip", "netns", "del", ns)
+
+
+def shaped_link(tmp: Path, curve_dir: Path, sec: Path, line: np.ndarray, quick: bool) -> None:
+    """CURVE raw vs CURVE+zstd from a client across a shaped veth link (measured)."""
+    with veth_link() as link:
+        if link is None:
+            print("shaped link: skipped (needs root for `ip netns` and `tc`)")
+            return
+        ns, host_ip, set_rate = link
+        from daemon_harness import free_port
+
+        d = start_daemon(
+            tmp,
+            "--procs",
+            "0",
+            "--curve-dir",
+            str(curve_dir),
+            endpoint=f"tcp://{host_ip}:{free_port()}",
+        )
+        np.save(tmp / "line.npy", line)
+        (tmp / "ns_client.py").write_text(NS_CLIENT)
+        rows = []
+        try:
+            for mbit, rounds in (
+                (100, 3 if quick else 8),
+                (1000, 8 if quick else 20),
+                (None, 8 if quick else 20),
+            ):
+                set_rate(mbit)
+                proc = subprocess.run(
+                    [
+                        "ip",
+                        "netns",
+                        "exec",
+                        ns,
+                        sys.executable,
+                        str(tmp / "ns_client.py"),
+                        d.endpoint,
+                        str(curve_dir / "server.key"),
+                        str(sec),
+                        str(rounds),
+                        str(tmp / "line.npy"),
+                    ],
+                    capture_output=True,
+                    text=True,
+                    timeout=600,
+                    cwd=ROOT,
+                    env={
+                        **os.environ,
+                        "PYTHONPATH": str(ROOT),
+                        "DHI_CLIENT_CONFIG": str(tmp / "none.toml"),
+                        "OMP_NUM_THREADS": "1",
+                    },
+                )
+                if proc.returncode != 0:
+                    print(f"shaped link {mbit} Mbit/s: client failed: {proc.stderr.strip()[-400:]}")
+                    continue
+                got = json.loads(proc.stdout.strip().splitlines()[-1])
+                rows.append((mbit, got["off"], got["zstd"]))
+        finally:
+            set_rate(None)
+            stop_daemon(d)
+        print(
+            "\nmeasured across a veth link to a test-made network namespace (tc tbf), CURVE "
+            "daemon, line-drawing echo, medians"
+        )
+        print(f"{'link':<22}{'CURVE raw ms':>14}{'CURVE+zstd ms':>15}{'zstd/raw':>10}")
+        for mbit, raw, z in rows:
+            name = f"{mbit} Mbit/s" if mbit else "unshaped veth"
+            print(f"{name:<22}{raw:>14.1f}{z:>15.1f}{z / raw:>9.2f}x")
+        print(
+            '(a remote endpoint always speaks CURVE, so this is the choice `compress="auto"` '
+            "makes for it; < 1x: compressing is faster)"
+        )
+
+
 def curve(tmp: Path, quick: bool) -> None:
     import zmq
 
@@ -350,9 +673,12 @@ def curve(tmp: Path, quick: bool) -> None:
             print("hatch: skipped, daemon/weights/hatch_dm.pt is not built")
         a.close()
         b.close()
+        keys = {"server_key": str(curve_dir / "server.key"), "client_key": str(sec)}
+        compression(plain, secure, keys, img, quick)
     finally:
         stop_daemon(plain)
         stop_daemon(secure)
+    shaped_link(tmp, curve_dir, sec, line_canvas(), quick)
 
 
 def main() -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from typing import Any
 
@@ -37,6 +38,7 @@ def _client(args: argparse.Namespace):
         timeout=args.timeout,
         server_key=getattr(args, "server_key", None),
         client_key=getattr(args, "client_key", None),
+        compress=getattr(args, "compress", None),
     )
 
 
@@ -152,6 +154,21 @@ def add_client_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a reply")
     p.add_argument("--server-key", default=None, help="the daemon's server.key (CURVE, remote)")
     p.add_argument("--client-key", default=None, help="your NAME.key_secret (CURVE, remote)")
+    p.add_argument(
+        "--compress",
+        choices=["auto", "zstd", "zlib", "off"],
+        default=None,
+        action=_CompressAction,
+        help="compress image buffers (default $DHI_COMPRESS or the config's; auto: remote only)",
+    )
+
+
+class _CompressAction(argparse.Action):
+    """--compress also sets $DHI_COMPRESS, so every Client this command builds uses it."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # noqa: ANN001
+        os.environ["DHI_COMPRESS"] = str(values)
+        setattr(namespace, self.dest, values)
 
 
 def main(argv: list[str] | None = None) -> int:

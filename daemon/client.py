@@ -17,6 +17,10 @@ Studio mode (docs/studio.md):
   (`$DHI_SERVER_KEY`, `$DHI_CLIENT_KEY`, or `server_key`/`client_key` in
   `$DHI_CLIENT_CONFIG`, default `~/.config/dhi/client.toml`). Keys from the config are used
   for non-loopback endpoints; keys given to the constructor for every endpoint.
+- **Compression.** `Client(..., compress="auto"|"zstd"|"zlib"|"off")` (else `$DHI_COMPRESS`,
+  else `compress` in the config file, else "auto"). "auto" compresses image buffers, and asks
+  for compressed results, only on non-loopback TCP endpoints, where bandwidth is scarce; on
+  loopback and ipc, encoding costs more than copying (benchmarks/bench_studio.py).
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ import zmq
 from zmq.utils.monitor import recv_monitor_message
 
 from daemon import security
-from daemon.protocol import build_request, parse_reply
+from daemon.protocol import ProtocolError, available_codecs, build_request, parse_reply
 from daemon.server import default_endpoint
 
 
@@ -151,6 +155,38 @@ def load_keys(server_key: str | None, client_key: str | None, where: str) -> Cli
     return ClientKeys(server_public, public, secret)
 
 
+COMPRESS_MODES = ("auto", "zstd", "zlib", "off")
+
+
+def compress_mode(value: str | None) -> str:
+    """The compression setting: the argument, else $DHI_COMPRESS, else the config's."""
+    where = "the compress argument"
+    if value is None:
+        value, where = os.environ.get("DHI_COMPRESS") or None, "$DHI_COMPRESS"
+    if value is None:
+        value, where = read_config().get("compress", "auto"), f"compress in {config_path()}"
+    if value not in COMPRESS_MODES:
+        raise ClientConfigError(
+            f"{where} is {value!r}; it must be one of {', '.join(COMPRESS_MODES)}"
+        )
+    if value == "zstd" and "zstd" not in available_codecs():
+        raise ClientConfigError(
+            f"{where} asks for zstd, but the zstandard package is not installed "
+            '(pip install zstandard), or use compress = "zlib"'
+        )
+    return value
+
+
+def codec_for(mode: str, endpoint: str) -> str | None:
+    """The codec for requests to `endpoint` under `mode` (None = raw)."""
+    if mode == "off":
+        return None
+    if mode == "auto":  # remote TCP only: ipc and loopback copy faster than they encode
+        remote = endpoint.startswith("tcp://") and not security.is_loopback(endpoint)
+        return available_codecs()[0] if remote else None
+    return mode
+
+
 def configured_keys() -> ClientKeys | None:
     cfg = read_config()
     server_key = os.environ.get("DHI_SERVER_KEY") or cfg.get("server_key")
@@ -176,8 +212,10 @@ class Client:
         server_key: str | None = None,
         client_key: str | None = None,
         busy_retries: int = 0,
+        compress: str | None = None,
     ) -> None:
         self.endpoints = parse_endpoints(endpoint)
+        self.compress = compress_mode(compress)
         self.endpoint = self.endpoints[0]
         self.timeout = timeout
         self.connect_timeout = connect_timeout
@@ -192,6 +230,11 @@ class Client:
         self._curve = False
         self._inbox: dict[str, deque[list[bytes]]] = defaultdict(deque)
         self._checked = False
+
+    @property
+    def codec(self) -> str | None:
+        """The codec for requests to the endpoint in use (None = raw)."""
+        return codec_for(self.compress, self.endpoint)
 
     # ---- connection ---------------------------------------------------------------------
 
@@ -319,8 +362,9 @@ class Client:
         rid: str | None = None,
     ) -> str:
         rid = rid or uuid.uuid4().hex
-        frames = build_request(rid, op, args or {}, list(buffers))
         sock = self._socket()
+        accept = available_codecs() if self.codec else ()
+        frames = build_request(rid, op, args or {}, list(buffers), self.codec, accept)
         deadline = time.monotonic() + self.connect_timeout
         while True:  # with IMMEDIATE, send blocks until a connection exists
             try:
@@ -364,7 +408,13 @@ class Client:
                 if unavailable:
                     raise self._unavailable(timeout)
                 raise DHIError("timeout", f"no reply to request {rid} within {timeout:g} s", rid)
-            header, buffers = parse_reply(frames)
+            try:
+                header, buffers = parse_reply(frames)
+            except ProtocolError as exc:
+                self._inbox.pop(rid, None)
+                raise DHIError(
+                    "bad_reply", f"the daemon's reply cannot be read: {exc}", rid
+                ) from None
             event = header.get("event")
             if event == "progress":
                 yield Progress(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,18 +79,142 @@ class Cancelled(ProtocolError):
         super().__init__("cancelled", message, request_id)
 
 
+# ---- per-buffer compression (PROTOCOL.md, "Compressed buffers") -----------------------------
+
+# The protocol's codecs, in the order the daemon prefers them. zstd needs the `zstandard`
+# package (a runtime dependency); zlib is the standard library's, for clients without it.
+CODECS: tuple[str, ...] = ("zstd", "zlib")
+# Low levels: image buffers are sent once, so encode speed matters more than the last few
+# percent of size (benchmarks/bench_studio.py --only curve measures both).
+ZSTD_LEVEL = 1
+ZLIB_LEVEL = 1
+# A buffer is sent compressed only when that saves at least this fraction of its bytes.
+MIN_SAVING = 1 / 16
+# zlib spends ~70 ms per MiB failing to shrink noise (zstd notices in ~0.3 ms), so a sample
+# is tried first: this many bytes from the middle of the buffer.
+ZLIB_PROBE_BYTES = 64 * 1024
+
+try:
+    import zstandard as _zstd
+except ImportError:  # pragma: no cover - a runtime dependency; zlib still works without it
+    _zstd = None
+
+
+def available_codecs() -> tuple[str, ...]:
+    """The codecs this process can encode and decode, in preference order."""
+    return tuple(c for c in CODECS if c != "zstd" or _zstd is not None)
+
+
+def check_codec(codec: str | None) -> str | None:
+    """`codec` if this process can use it (None = raw); ValueError naming the usable ones."""
+    if codec is None or codec in available_codecs():
+        return codec
+    if codec == "zstd":
+        raise ValueError(
+            "codec zstd needs the zstandard package (pip install zstandard); "
+            f"available here: {', '.join(available_codecs())}"
+        )
+    raise ValueError(f"unknown codec {codec!r}; known: {', '.join(CODECS)}")
+
+
+def pick_codec(accept: tuple[str, ...] | list[str]) -> str | None:
+    """The first codec a peer accepts that this process supports; None = send raw."""
+    ours = available_codecs()
+    return next((c for c in accept if c in ours), None)
+
+
+def _compress(codec: str, data: memoryview) -> bytes:
+    if codec == "zstd":
+        assert _zstd is not None
+        return _zstd.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True).compress(data)
+    return zlib.compress(data, ZLIB_LEVEL)
+
+
+def compress_frame(codec: str, data: Any) -> bytes | None:
+    """`data` compressed with `codec`, or None when that would not pay (send it raw)."""
+    view = memoryview(data).cast("B")
+    n = view.nbytes
+    if codec == "zlib" and n > 4 * ZLIB_PROBE_BYTES:
+        start = (n - ZLIB_PROBE_BYTES) // 2
+        probe = view[start : start + ZLIB_PROBE_BYTES]
+        if len(zlib.compress(probe, ZLIB_LEVEL)) > (1 - MIN_SAVING) * ZLIB_PROBE_BYTES:
+            return None
+    out = _compress(codec, view)
+    return out if len(out) <= (1 - MIN_SAVING) * n else None
+
+
+def decompress_frame(
+    codec: str, data: Any, nbytes: int, where: str, rid: str | None = None
+) -> np.ndarray:
+    """A compressed frame decoded into exactly `nbytes` bytes (a uint8 array), never more.
+
+    The output is bounded by the declared size, so a decompression bomb or a lying header
+    costs at most `nbytes` of memory and gets a BadRequest naming the buffer."""
+    view = memoryview(data).cast("B")
+    declared = f"{where} declares {nbytes} bytes (its shape and dtype)"
+    corrupt = f"{where} is not a valid {codec} stream"
+    if codec == "zstd":
+        assert _zstd is not None
+        try:
+            size = _zstd.frame_content_size(view)
+        except _zstd.ZstdError as exc:
+            raise BadRequest(f"{corrupt} ({exc})", rid) from None
+        if size >= 0 and size != nbytes:  # the frame says its size: reject before decoding
+            raise BadRequest(f"{declared}, but its zstd frame holds {size} bytes", rid)
+        out = np.empty(nbytes, np.uint8)
+        target = memoryview(out)
+        got = 0
+        try:
+            with _zstd.ZstdDecompressor().stream_reader(view, read_across_frames=True) as reader:
+                while got < nbytes:
+                    n = reader.readinto(target[got:])
+                    if not n:
+                        break
+                    got += n
+                extra = reader.read(1) if got == nbytes else b""
+        except _zstd.ZstdError as exc:
+            raise BadRequest(f"{corrupt} ({exc})", rid) from None
+    elif codec == "zlib":
+        d = zlib.decompressobj()
+        try:
+            raw = d.decompress(view, nbytes)
+            extra = b""
+            if not d.eof and len(raw) == nbytes:
+                extra = d.decompress(d.unconsumed_tail, 1)
+            complete = d.eof
+        except zlib.error as exc:
+            raise BadRequest(f"{corrupt} ({exc})", rid) from None
+        got = len(raw)
+        out = np.frombuffer(raw, np.uint8)
+        if not extra and got == nbytes and not complete:
+            raise BadRequest(f"{corrupt} (the stream is truncated)", rid)
+    else:
+        raise BadRequest(f"{where}: unknown codec {codec!r}; known: {', '.join(CODECS)}", rid)
+    if extra:
+        raise BadRequest(f"{declared}, but its {codec} stream decodes to more than that", rid)
+    if got != nbytes:
+        raise BadRequest(
+            f"{declared}, but its {codec} stream decodes to only {got} (truncated or wrong)", rid
+        )
+    return out
+
+
 @dataclass
 class BufferSpec:
     name: str
     dtype: str
     shape: tuple[int, ...]
+    codec: str | None = None  # None: the frame holds the raw bytes
 
     @property
     def nbytes(self) -> int:
         return int(math.prod(self.shape)) * DTYPES[self.dtype].itemsize
 
     def as_json(self) -> dict[str, Any]:
-        return {"name": self.name, "dtype": self.dtype, "shape": list(self.shape)}
+        spec: dict[str, Any] = {"name": self.name, "dtype": self.dtype, "shape": list(self.shape)}
+        if self.codec is not None:
+            spec["codec"] = self.codec
+        return spec
 
 
 @dataclass
@@ -98,6 +223,7 @@ class Request:
     op: str
     args: dict[str, Any]
     buffers: dict[str, np.ndarray] = field(default_factory=dict)
+    accept: tuple[str, ...] = ()  # codecs the client decodes, in its order of preference
 
 
 def _reject_constant(name: str) -> float:
@@ -153,7 +279,23 @@ def _parse_buffer_spec(i: int, spec: Any, limits: Limits, rid: str) -> BufferSpe
         )
     if c > limits.max_channels:
         raise BadRequest(f"{where}.shape has {c} channels; at most {limits.max_channels}", rid)
-    return BufferSpec(name, dtype, (h, w, c))
+    codec = spec.get("codec")
+    if codec is not None:
+        try:
+            check_codec(codec if isinstance(codec, str) else repr(codec))
+        except ValueError as exc:
+            raise BadRequest(
+                f"{where} ({name!r}).codec: {exc} (leave it out for raw bytes)", rid
+            ) from None
+    return BufferSpec(name, dtype, (h, w, c), codec)
+
+
+def _parse_accept(value: Any, rid: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(c, str) for c in value):
+        raise BadRequest(
+            f'field "accept" must be a list of codec names (known: {", ".join(CODECS)})', rid
+        )
+    return tuple(value[:16])  # names we do not know are skipped, not refused
 
 
 def parse_request(frames: list[Any], limits: Limits) -> Request:
@@ -213,9 +355,14 @@ def parse_request(frames: list[Any], limits: Limits) -> Request:
         raise BadRequest(
             f"{len(specs)} buffers declared but {len(data)} data frames follow frame 0", rid
         )
+    accept = _parse_accept(header["accept"], rid) if "accept" in header else ()
     buffers: dict[str, np.ndarray] = {}
     for i, (spec, raw) in enumerate(zip(specs, data, strict=True)):
-        if memoryview(raw).nbytes != spec.nbytes:
+        if spec.codec is not None:
+            where = f"buffers[{i}] ({spec.name!r}, {spec.codec})"
+            raw = decompress_frame(spec.codec, raw, spec.nbytes, where, rid)
+            raw.flags.writeable = False  # like a received frame: handlers must not write
+        elif memoryview(raw).nbytes != spec.nbytes:
             raise BadRequest(
                 f"buffers[{i}] ({spec.name!r}) declares shape {list(spec.shape)} {spec.dtype} "
                 f"= {spec.nbytes} bytes, but its frame holds {memoryview(raw).nbytes} bytes",
@@ -225,11 +372,16 @@ def parse_request(frames: list[Any], limits: Limits) -> Request:
         if spec.dtype == "float32" and not np.isfinite(arr).all():
             raise BadRequest(f"buffers[{i}] ({spec.name!r}) holds NaN or infinite values", rid)
         buffers[spec.name] = arr
-    return Request(id=rid, op=op, args=args, buffers=buffers)
+    return Request(id=rid, op=op, args=args, buffers=buffers, accept=accept)
 
 
-def encode_buffers(buffers: list[tuple[str, np.ndarray]]) -> tuple[list[dict], list[Any]]:
-    """Buffer declarations and zero-copy frames (memoryviews of contiguous arrays)."""
+def encode_buffers(
+    buffers: list[tuple[str, np.ndarray]], codec: str | None = None
+) -> tuple[list[dict], list[Any]]:
+    """Buffer declarations and frames: zero-copy memoryviews of contiguous arrays, or, with a
+    codec, the compressed bytes of each uint8 buffer where that pays. float32 buffers (soft
+    masks) stay raw: their noisy mantissas shrink by ~10 %, not worth the encode time."""
+    check_codec(codec)
     specs: list[dict] = []
     frames: list[Any] = []
     for name, arr in buffers:
@@ -240,16 +392,27 @@ def encode_buffers(buffers: list[tuple[str, np.ndarray]]) -> tuple[list[dict], l
             raise TypeError(f"buffer {name!r} must be uint8 or float32, not {arr.dtype}")
         if arr.ndim != 3:
             raise TypeError(f"buffer {name!r} must be H x W x C, got shape {arr.shape}")
-        specs.append(BufferSpec(name, str(arr.dtype), tuple(arr.shape)).as_json())
-        frames.append(memoryview(np.ascontiguousarray(arr)).cast("B"))
+        frame = memoryview(np.ascontiguousarray(arr)).cast("B")
+        packed = compress_frame(codec, frame) if codec and arr.dtype == np.uint8 else None
+        spec = BufferSpec(name, str(arr.dtype), tuple(arr.shape), codec if packed else None)
+        specs.append(spec.as_json())
+        frames.append(packed if packed is not None else frame)
     return specs, frames
 
 
 def build_request(
-    rid: str, op: str, args: dict | None = None, buffers: list[tuple[str, np.ndarray]] = ()
+    rid: str,
+    op: str,
+    args: dict | None = None,
+    buffers: list[tuple[str, np.ndarray]] = (),
+    codec: str | None = None,
+    accept: tuple[str, ...] | list[str] = (),
 ) -> list[Any]:
-    specs, frames = encode_buffers(list(buffers))
+    """A request; `codec` compresses its buffers, `accept` asks for compressed results."""
+    specs, frames = encode_buffers(list(buffers), codec)
     header = {"dhi": PROTOCOL, "id": rid, "op": op, "args": args or {}, "buffers": specs}
+    if accept:
+        header["accept"] = list(accept)
     return [dumps(header), *frames]
 
 
@@ -262,10 +425,36 @@ def build_progress(rid: str, fraction: float, stage: str) -> list[bytes]:
     ]
 
 
-def build_result(rid: str, result: dict, buffers: list[tuple[str, np.ndarray]] = ()) -> list[bytes]:
-    specs, frames = encode_buffers(list(buffers))
+def build_result(
+    rid: str, result: dict, buffers: list[tuple[str, np.ndarray]] = (), codec: str | None = None
+) -> list[bytes]:
+    specs, frames = encode_buffers(list(buffers), codec)
     header = {"dhi": PROTOCOL, "id": rid, "event": "result", "result": result, "buffers": specs}
     return [dumps(header), *frames]
+
+
+def compress_reply(frames: list[Any], codec: str | None) -> list[Any]:
+    """A built reply with its raw uint8 buffers compressed (the daemon, for a request that
+    sent `accept`); anything else (progress, errors, no codec) is returned as it is."""
+    if codec is None or len(frames) < 2:
+        return frames
+    try:
+        header = _loads(bytes(frames[0]))
+    except ValueError:  # not ours to judge here: forward it as it is
+        return frames
+    specs = header.get("buffers") or []
+    if header.get("event") != "result" or len(specs) != len(frames) - 1:
+        return frames
+    out: list[Any] = [None]
+    for spec, frame in zip(specs, frames[1:], strict=True):
+        packed = None
+        if spec.get("codec") is None and spec.get("dtype") == "uint8":
+            packed = compress_frame(codec, frame)
+        if packed is not None:
+            spec["codec"] = codec
+        out.append(packed if packed is not None else frame)
+    out[0] = dumps(header)
+    return out
 
 
 def build_error(rid: str | None, code: str, message: str) -> list[bytes]:
@@ -282,10 +471,18 @@ def build_error(rid: str | None, code: str, message: str) -> list[bytes]:
 
 
 def parse_reply(frames: list[Any]) -> tuple[dict, dict[str, np.ndarray]]:
-    """Client side: the header of a reply and its decoded (zero-copy) buffers."""
+    """Client side: the header of a reply and its decoded buffers (zero-copy when raw).
+
+    A compressed buffer is decoded with the same bounds as a request's (BadRequest)."""
     header = _loads(bytes(frames[0]))
     buffers: dict[str, np.ndarray] = {}
-    for spec, raw in zip(header.get("buffers", []), frames[1:], strict=False):
-        arr = np.frombuffer(raw, dtype=DTYPES[spec["dtype"]]).reshape(spec["shape"])
+    for i, (spec, raw) in enumerate(zip(header.get("buffers", []), frames[1:], strict=False)):
+        dtype = DTYPES[spec["dtype"]]
+        codec = spec.get("codec")
+        if codec is not None:
+            nbytes = int(math.prod(spec["shape"])) * dtype.itemsize
+            where = f"reply buffers[{i}] ({spec['name']!r}, {codec})"
+            raw = decompress_frame(codec, raw, nbytes, where, header.get("id"))
+        arr = np.frombuffer(raw, dtype=dtype).reshape(spec["shape"])
         buffers[spec["name"]] = arr
     return header, buffers

@@ -46,9 +46,11 @@ from daemon.protocol import (
     ProtocolError,
     build_error,
     build_progress,
+    compress_reply,
     dumps,
     parse_request,
     peek_id,
+    pick_codec,
 )
 from daemon.scheduler import Busy, FairQueue, Scheduler, Task, default_batch_key
 from daemon.workers import WorkerFailed, WorkerProcess, execute, run_one
@@ -101,6 +103,8 @@ class Server:
         self._keys = self._load_keys()
         self.operations = ops.load_all()
         self._jobs: dict[tuple[bytes, str], Task] = {}
+        # The codec each job's result goes back in, for requests that sent `accept`.
+        self._codecs: dict[tuple[bytes, str], str] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._closing = threading.Event()
@@ -362,8 +366,9 @@ class Server:
             )
             return
         job = ops.Job(req.id, req.op, req.args, req.buffers, client=identity, context=self)
+        codec = pick_codec(req.accept)
         if operation.inline:
-            self._send(identity, run_one(operation, job))
+            self._send(identity, compress_reply(run_one(operation, job), codec))
             return
         key = (identity, req.id)
         if key in self._jobs:
@@ -389,6 +394,8 @@ class Server:
             return
         with self._lock:
             self._jobs[key] = task
+            if codec is not None:
+                self._codecs[key] = codec
         job._emit = lambda fraction, stage: self._push(
             identity, build_progress(job.id, fraction, stage)
         )
@@ -426,9 +433,11 @@ class Server:
 
     def _finish(self, task: Task, frames: list[Any]) -> None:
         """Send a task's final reply and forget it (exactly once per admitted task)."""
+        codec = None
         with self._lock:
             if self._jobs.get(task.key) is task:
                 del self._jobs[task.key]
+                codec = self._codecs.pop(task.key, None)
         now = time.monotonic()
         started = task.started or now
         try:
@@ -447,7 +456,8 @@ class Server:
                 "queued_ms": round(1000 * (started - task.submitted), 1),
             },
         )
-        self._push(task.identity, frames)
+        # On the lane's thread, not the socket loop: compressing takes milliseconds.
+        self._push(task.identity, compress_reply(frames, codec))
 
     def _thread_lane(self) -> None:
         while not self._closing.is_set():

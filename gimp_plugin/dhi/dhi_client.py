@@ -18,6 +18,11 @@ artist's .key_secret), else `server_key`/`client_key` in `$DHI_CLIENT_CONFIG` (d
 ~/.config/dhi/client.toml); or `Client(server_key=..., client_key=...)` for any endpoint.
 CURVE needs pyzmq (libzmq does the crypto); the ZMTP fallback refuses remote endpoints,
 saying why and how to fix it, rather than sending a drawing in the clear.
+
+Compression (PROTOCOL.md, "Compressed buffers"): `Client(compress="auto"|"zstd"|"zlib"|"off")`,
+else `$DHI_COMPRESS`, else `compress` in the client config, else "auto": image buffers are
+compressed, and compressed results asked for, only on non-loopback TCP endpoints. zstd when
+GIMP's Python has the zstandard package, else the standard library's zlib.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import stat
 import sys
 import time
 import uuid
+import zlib
 from collections import defaultdict, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -44,6 +50,19 @@ except ImportError:  # pragma: no cover - exercised inside GIMP
 PROTOCOL = 1
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 ITEMSIZE = {"uint8": 1, "float32": 4}
+
+try:  # optional here: GIMP's Python often lacks it, and zlib always works
+    import zstandard as _zstd
+except ImportError:
+    _zstd = None
+
+# The same codec rules as daemon/protocol.py (this file cannot import the daemon).
+CODECS = ("zstd", "zlib")
+ZSTD_LEVEL = 1
+ZLIB_LEVEL = 1
+MIN_SAVING = 1 / 16  # send compressed only when that saves at least this fraction
+ZLIB_PROBE_BYTES = 64 * 1024  # zlib is slow on noise: try a sample from the middle first
+COMPRESS_MODES = ("auto", "zstd", "zlib", "off")
 
 
 # ---- errors: each says what to do ---------------------------------------------------------
@@ -161,16 +180,104 @@ class Reply:
     buffers: dict[str, Buffer] = field(default_factory=dict)
 
 
-def build_request(rid: str, op: str, args: dict[str, Any], buffers: Sequence[Buffer]) -> list:
-    header = {
-        "dhi": PROTOCOL,
-        "id": rid,
-        "op": op,
-        "args": args,
-        "buffers": [b.spec() for b in buffers],
-    }
+# ---- compressed buffers -------------------------------------------------------------------
+
+
+def available_codecs() -> tuple[str, ...]:
+    return tuple(c for c in CODECS if c != "zstd" or _zstd is not None)
+
+
+def compress_data(codec: str, data: bytes) -> bytes | None:
+    """`data` compressed with `codec`, or None when that would not pay (send it raw)."""
+    n = len(data)
+    if codec == "zlib" and n > 4 * ZLIB_PROBE_BYTES:
+        start = (n - ZLIB_PROBE_BYTES) // 2
+        probe = zlib.compress(data[start : start + ZLIB_PROBE_BYTES], ZLIB_LEVEL)
+        if len(probe) > (1 - MIN_SAVING) * ZLIB_PROBE_BYTES:
+            return None
+    if codec == "zstd":
+        out = _zstd.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True).compress(data)
+    else:
+        out = zlib.compress(data, ZLIB_LEVEL)
+    return out if len(out) <= (1 - MIN_SAVING) * n else None
+
+
+def decompress_data(codec: str, data: bytes, nbytes: int, name: str) -> bytes:
+    """A reply buffer decoded into exactly `nbytes` bytes; the output never grows past that."""
+    bad = f"the daemon's reply buffer {name!r} ({codec})"
+    if codec not in available_codecs():
+        raise DaemonError("bad_reply", f"{bad} uses a codec this plug-in cannot decode")
+    try:
+        if codec == "zstd":
+            with _zstd.ZstdDecompressor().stream_reader(data, read_across_frames=True) as r:
+                out = r.read(nbytes)
+                extra = r.read(1) if len(out) == nbytes else b""
+        else:
+            d = zlib.decompressobj()
+            out = d.decompress(data, nbytes)
+            extra = d.decompress(d.unconsumed_tail, 1) if not d.eof else b""
+    except (zlib.error, getattr(_zstd, "ZstdError", zlib.error)) as exc:
+        raise DaemonError("bad_reply", f"{bad} is corrupt: {exc}") from None
+    if extra or len(out) != nbytes:
+        raise DaemonError("bad_reply", f"{bad} does not decode to its declared {nbytes} bytes")
+    return out
+
+
+def compress_mode(value: str | None) -> str:
+    """The argument, else $DHI_COMPRESS, else `compress` in the client config, else auto."""
+    if value is None:
+        value = os.environ.get("DHI_COMPRESS")
+    if value is None:
+        cfg: dict[str, Any] = {}
+        with contextlib.suppress(KeyConfigError):  # the keys' path reports a broken config
+            cfg = read_client_config()
+        value = cfg.get("compress", "auto")
+    if value not in COMPRESS_MODES:
+        raise KeyConfigError(
+            f"compress is {value!r}; it must be one of {', '.join(COMPRESS_MODES)} "
+            f"(the Client argument, $DHI_COMPRESS or {client_config_path()})"
+        )
+    if value == "zstd" and _zstd is None:
+        raise KeyConfigError(
+            "compress is zstd, but this Python has no zstandard package; install it for "
+            "GIMP's Python or use compress = zlib (or auto)"
+        )
+    return value
+
+
+def codec_for(mode: str, endpoint: str) -> str | None:
+    """The codec for `endpoint`: auto compresses only for remote TCP (bandwidth matters
+    there; on loopback and ipc, encoding costs more than copying)."""
+    if mode == "off":
+        return None
+    if mode == "auto":
+        remote = endpoint.startswith("tcp://") and not is_loopback(endpoint)
+        return available_codecs()[0] if remote else None
+    return mode
+
+
+def build_request(
+    rid: str,
+    op: str,
+    args: dict[str, Any],
+    buffers: Sequence[Buffer],
+    codec: str | None = None,
+) -> list:
+    """A request; with `codec`, uint8 buffers go compressed where that pays, and the
+    daemon is asked (`accept`) to compress its results too."""
+    specs, frames = [], []
+    for b in buffers:
+        spec = b.spec()
+        data = compress_data(codec, b.data) if codec and b.dtype == "uint8" else None
+        if data is not None:
+            spec["codec"] = codec
+        specs.append(spec)
+        frames.append(data if data is not None else b.data)
+    header: dict[str, Any] = {"dhi": PROTOCOL, "id": rid, "op": op, "args": args, "buffers": specs}
+    if codec:
+        header["accept"] = list(available_codecs())
     frame0 = json.dumps(header, allow_nan=False, separators=(",", ":")).encode("utf-8")
-    return [frame0, *(b.data for b in buffers)]
+    return [frame0, *frames]
 
 
 def parse_reply(frames: list[bytes]) -> tuple[dict[str, Any], dict[str, Buffer]]:
@@ -190,7 +297,12 @@ def parse_reply(frames: list[bytes]) -> tuple[dict[str, Any], dict[str, Buffer]]
     buffers: dict[str, Buffer] = {}
     for spec, raw in zip(specs, frames[1:], strict=True):
         try:
-            buf = Buffer(str(spec["name"]), spec["dtype"], tuple(spec["shape"]), bytes(raw))
+            data = bytes(raw)
+            codec = spec.get("codec")
+            if codec is not None:
+                nbytes = math.prod(spec["shape"]) * ITEMSIZE[spec["dtype"]]
+                data = decompress_data(str(codec), data, nbytes, str(spec["name"]))
+            buf = Buffer(str(spec["name"]), spec["dtype"], tuple(spec["shape"]), data)
         except (KeyError, TypeError, ValueError) as exc:
             raise DaemonError("bad_reply", f"a reply buffer is malformed: {exc}") from None
         buffers[buf.name] = buf
@@ -509,10 +621,12 @@ class Client:
         liveness: float = 12.0,
         server_key: str | None = None,
         client_key: str | None = None,
+        compress: str | None = None,
     ) -> None:
         zmtp.parse_endpoint(endpoint)  # a malformed endpoint fails here, clearly
         transport_kind(transport)  # so does an unknown transport name
         self.endpoint = endpoint
+        self.codec = codec_for(compress_mode(compress), endpoint)
         self.transport_kind = transport
         # Keys given here are used for any endpoint; the config's only for remote ones.
         self._key_args = (server_key or "", client_key or "")
@@ -617,7 +731,7 @@ class Client:
         if self._t is None:
             self.connect()
         rid = uuid.uuid4().hex
-        frames = build_request(rid, op, dict(args or {}), buffers)
+        frames = build_request(rid, op, dict(args or {}), buffers, self.codec)
         try:
             self._t.send(frames)
         except (OSError, zmtp.ConnectionLost) as exc:
@@ -705,7 +819,7 @@ class Client:
     ) -> Reply:
         rid = uuid.uuid4().hex
         try:
-            self._t.send(build_request(rid, op, args, buffers))
+            self._t.send(build_request(rid, op, args, buffers, self.codec))
         except (OSError, zmtp.ConnectionLost) as exc:
             self.close()
             if connecting:

@@ -11,7 +11,7 @@ import pytest
 PLUGIN = Path(__file__).resolve().parents[2] / "gimp_plugin" / "dhi"
 FILES = ["dhi.py", "dhi_client.py", "zmtp.py", "pixels.py"]
 SIBLINGS = {Path(f).stem for f in FILES}
-ALLOWED = {"gi"} | SIBLINGS  # zmq only inside a guarded import (checked below)
+ALLOWED = {"gi"} | SIBLINGS  # zmq and zstandard only inside a guarded import (see below)
 
 
 def imports(path: Path) -> list[tuple[str, bool]]:
@@ -37,7 +37,9 @@ def test_only_stdlib_and_gi(name):
     for module, guarded in imports(PLUGIN / name):
         if module in sys.stdlib_module_names or module in ALLOWED or module == "__future__":
             continue
-        assert module == "zmq" and guarded, f"{name} imports {module!r}, which GIMP's Python lacks"
+        assert module in ("zmq", "zstandard") and guarded, (
+            f"{name} imports {module!r}, which GIMP's Python lacks"
+        )
 
 
 def test_entry_point_is_executable_python3():
