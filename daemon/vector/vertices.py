@@ -52,13 +52,19 @@ def find_vertices(
     min_area: int = 2,
     core_fraction: float = 0.75,
     expected_radius: float | None = None,
+    faint_fraction: float = 0.25,
+    sure_peak: float = 0.8,
 ) -> Vertices:
     """Vertices of a vertex-probability map (H x W float in [0, 1]).
 
     Islands are the 8-connected components of ``p_vertex > threshold`` with at least
     ``min_area`` pixels; each yields one vertex at its ``p``-weighted centroid, or several when
     it is over 1.5x the area of one vertex's disc (``expected_radius``, else the median
-    island) and has a waist (see the module docstring).
+    island) and has a waist (see the module docstring). With ``expected_radius``, a faint
+    island, under ``faint_fraction`` of one disc's area and never above ``sure_peak``, is
+    dropped: on held-out drawings such islands are almost all false alarms along thick or
+    wobbly strokes, where a real vertex gives a full, confident disc. (A stroke end it may
+    have marked is still found: the chain tracing makes a vertex of every free trace end.)
     """
     prob = np.asarray(p_vertex, dtype=np.float32)
     binary = prob > threshold
@@ -75,8 +81,12 @@ def find_vertices(
         sizes = areas[1:][areas[1:] >= min_area]
         typical = float(np.median(sizes)) if len(sizes) else 0.0
     slices = ndimage.find_objects(islands)
+    faint = np.zeros(n + 1, bool)
+    if expected_radius:
+        peaks = ndimage.maximum(prob, islands, np.arange(n + 1))
+        faint = (areas < faint_fraction * typical) & (np.asarray(peaks) < sure_peak)
     for k, sl in enumerate(slices, start=1):
-        if sl is None or areas[k] < min_area:
+        if sl is None or areas[k] < min_area or faint[k]:
             continue
         island = islands[sl] == k
         sub = _split_island(island, core_fraction) if areas[k] > 1.5 * typical else None

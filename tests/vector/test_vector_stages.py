@@ -53,6 +53,18 @@ def test_vector_close_vertices_are_split_not_merged():
     assert np.allclose(v.points[:, 1], 32, atol=0.5)
 
 
+def test_vector_faint_small_islands_are_dropped_but_small_sure_ones_kept():
+    # A full, confident disc is a vertex. A small island that never gets confident is the
+    # kind of false alarm a net leaves along thick strokes; a small but sure one stays.
+    p = disc((64, 64), 16, 16, 5)
+    p += disc((64, 64), 48, 16, 1.5, value=0.65)  # 7 px of 0.65: faint
+    p += disc((64, 64), 16, 48, 1.5, value=0.95)  # 7 px of 0.95: small but sure
+    v = find_vertices(p, expected_radius=5)
+    got = sorted(map(tuple, np.round(v.points).astype(int).tolist()))
+    assert got == [(16, 16), (16, 48)]
+    assert len(find_vertices(p)) == 3  # without a disc size to compare with, all stay
+
+
 def test_vector_eta_on_a_known_rectangle():
     edge = np.zeros((64, 64), np.float32)
     edge[30:35, 10:50] = 1.0  # a 5 px high bar along y = 32, x in [10, 50)
