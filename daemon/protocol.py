@@ -258,7 +258,7 @@ def _parse_buffer_spec(i: int, spec: Any, limits: Limits, rid: str) -> BufferSpe
     if not isinstance(name, str) or not name or len(name) > 64:
         raise BadRequest(f"{where}.name must be a non-empty string of at most 64 characters", rid)
     dtype = spec.get("dtype")
-    if dtype not in DTYPES:
+    if not isinstance(dtype, str) or dtype not in DTYPES:  # a list would not even hash
         raise BadRequest(f"{where}.dtype must be one of {sorted(DTYPES)}, got {dtype!r}", rid)
     shape = spec.get("shape")
     if (

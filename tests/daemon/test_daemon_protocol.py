@@ -158,6 +158,8 @@ def _header(buffers: list[dict], rid: str = "buf") -> bytes:
             "bad_request",
             "dtype",
         ),
+        # an unhashable dtype (found by the frame fuzz): a clear error, not `internal`
+        ([{"name": "a", "dtype": [], "shape": [1, 1, 1]}], [b"x"], "bad_request", "dtype"),
         ([{"name": "a", "dtype": "uint8", "shape": [1, 1]}], [b"x"], "bad_request", "three"),
         (
             [{"name": "a", "dtype": "float32", "shape": [1, 1, 1]}],
