@@ -14,6 +14,7 @@ import select
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import tkinter as tk
 from collections.abc import Callable, Iterator
@@ -30,7 +31,13 @@ from daemon.imageio import load_image, save_png
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
-SCREENSHOT = ROOT / "docs" / "img" / "applet.png"
+# The README's screenshot is refreshed only on request (DHI_UPDATE_SCREENSHOTS=1), so a test
+# run never dirties the checkout; otherwise it goes to a scratch file, still written and read.
+SCREENSHOT = (
+    ROOT / "docs" / "img" / "applet.png"
+    if os.environ.get("DHI_UPDATE_SCREENSHOTS") == "1"
+    else Path(tempfile.gettempdir()) / f"dhi-applet-{os.getpid()}.png"
+)
 
 
 @pytest.fixture(scope="module")
