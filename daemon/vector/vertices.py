@@ -125,7 +125,7 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     a junction (or two strokes merge into one blob of ink).
     """
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import breadth_first_order, connected_components
+    from scipy.sparse.csgraph import connected_components
 
     sk = skeleton.astype(bool)
     # A branch pixel has three or more separate runs of skeleton around it (crossing number):
@@ -192,8 +192,6 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
         first = int(members[0])
         touching = np.unique(near_node[rows[members], cols[members]])
         closed = bool(np.all(degree[members] == 2)) and len(members) >= 4 and touching.max() == 0
-        # The graph holds both directions of every link, so the directed search is the
-        # undirected one without scipy symmetrising the whole graph on every call.
         if closed:
             # A ring: its longest path is only half of it, so walk all the way round.
             ring_walk = _ring_order(graph, first, len(members))
@@ -202,14 +200,7 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
                 arcs.append(_Arc(path, True, (None, None)))
                 continue
             closed = False  # not a simple ring after all (a pixel with 3 links): trace it
-        nodes_order, _ = breadth_first_order(graph, first, directed=True)
-        a = int(nodes_order[-1])
-        nodes_order, pred = breadth_first_order(graph, a, directed=True)
-        b = int(nodes_order[-1])
-        walk = [b]
-        while walk[-1] != a:
-            walk.append(int(pred[walk[-1]]))
-        walk_arr = np.asarray(walk)
+        walk_arr = _longest_path(graph, first)
         left = _off_walk(graph, members, walk_arr, max(4, int(np.ceil(min_branch))))
         if closed or not left:
             path = np.stack([cols[walk_arr], rows[walk_arr]], axis=1).astype(np.float32)
@@ -259,6 +250,22 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     return arcs, nodes
 
 
+def _longest_path(graph: Any, start: int) -> np.ndarray:
+    """A longest shortest path of ``start``'s piece of a pixel graph, end to end: the far end
+    of a search from ``start``, then the far end of a search from there (exact on trees).
+    The graph holds both directions of every link, so the directed search is the undirected
+    one without scipy symmetrising the whole graph on every call."""
+    from scipy.sparse.csgraph import breadth_first_order
+
+    order, _ = breadth_first_order(graph, start, directed=True)
+    a = int(order[-1])
+    order, pred = breadth_first_order(graph, a, directed=True)
+    path = [int(order[-1])]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    return np.asarray(path)
+
+
 def _ring_order(graph: Any, start: int, size: int) -> np.ndarray | None:
     """The pixels of a closed one-pixel ring in order round it, or None if it is no ring."""
     walk = [start]
@@ -285,7 +292,7 @@ def _off_walk(
     touches)), None where an end is free. Branches shorter than ``min_pixels`` are
     staircase corners of the thinning, not lines.
     """
-    from scipy.sparse.csgraph import breadth_first_order, connected_components
+    from scipy.sparse.csgraph import connected_components
 
     on_walk = np.zeros(graph.shape[0], bool)
     on_walk[walk] = True
@@ -299,14 +306,7 @@ def _off_walk(
         local = np.flatnonzero(lab == c)
         if len(local) < min_pixels:
             continue
-        order_, _ = breadth_first_order(sub, int(local[0]), directed=True)
-        a = int(order_[-1])
-        order_, pred = breadth_first_order(sub, a, directed=True)
-        b = int(order_[-1])
-        chain = [b]
-        while chain[-1] != a:
-            chain.append(int(pred[chain[-1]]))
-        branch = rest[np.asarray(chain)]
+        branch = rest[_longest_path(sub, int(local[0]))]
 
         def touch(px: int) -> int | None:
             nbrs = graph.indices[graph.indptr[px] : graph.indptr[px + 1]]
