@@ -143,6 +143,14 @@ def compress_frame(codec: str, data: Any) -> bytes | None:
     return out if len(out) <= (1 - MIN_SAVING) * n else None
 
 
+def pack_frame(codec: str | None, dtype: str, frame: Any) -> tuple[Any, str | None]:
+    """(frame to send, its codec): uint8 frames compressed where that pays, the rest raw.
+    float32 buffers (soft masks) stay raw: their noisy mantissas shrink by ~10 %, not worth
+    the encode time."""
+    packed = compress_frame(codec, frame) if codec and dtype == "uint8" else None
+    return (packed, codec) if packed is not None else (frame, None)
+
+
 def decompress_frame(
     codec: str, data: Any, nbytes: int, where: str, rid: str | None = None
 ) -> np.ndarray:
@@ -379,8 +387,7 @@ def encode_buffers(
     buffers: list[tuple[str, np.ndarray]], codec: str | None = None
 ) -> tuple[list[dict], list[Any]]:
     """Buffer declarations and frames: zero-copy memoryviews of contiguous arrays, or, with a
-    codec, the compressed bytes of each uint8 buffer where that pays. float32 buffers (soft
-    masks) stay raw: their noisy mantissas shrink by ~10 %, not worth the encode time."""
+    codec, compressed bytes where that pays (`pack_frame`)."""
     check_codec(codec)
     specs: list[dict] = []
     frames: list[Any] = []
@@ -392,11 +399,11 @@ def encode_buffers(
             raise TypeError(f"buffer {name!r} must be uint8 or float32, not {arr.dtype}")
         if arr.ndim != 3:
             raise TypeError(f"buffer {name!r} must be H x W x C, got shape {arr.shape}")
-        frame = memoryview(np.ascontiguousarray(arr)).cast("B")
-        packed = compress_frame(codec, frame) if codec and arr.dtype == np.uint8 else None
-        spec = BufferSpec(name, str(arr.dtype), tuple(arr.shape), codec if packed else None)
-        specs.append(spec.as_json())
-        frames.append(packed if packed is not None else frame)
+        frame, used = pack_frame(
+            codec, str(arr.dtype), memoryview(np.ascontiguousarray(arr)).cast("B")
+        )
+        specs.append(BufferSpec(name, str(arr.dtype), tuple(arr.shape), used).as_json())
+        frames.append(frame)
     return specs, frames
 
 
@@ -425,10 +432,8 @@ def build_progress(rid: str, fraction: float, stage: str) -> list[bytes]:
     ]
 
 
-def build_result(
-    rid: str, result: dict, buffers: list[tuple[str, np.ndarray]] = (), codec: str | None = None
-) -> list[bytes]:
-    specs, frames = encode_buffers(list(buffers), codec)
+def build_result(rid: str, result: dict, buffers: list[tuple[str, np.ndarray]] = ()) -> list[bytes]:
+    specs, frames = encode_buffers(list(buffers))
     header = {"dhi": PROTOCOL, "id": rid, "event": "result", "result": result, "buffers": specs}
     return [dumps(header), *frames]
 
@@ -447,12 +452,11 @@ def compress_reply(frames: list[Any], codec: str | None) -> list[Any]:
         return frames
     out: list[Any] = [None]
     for spec, frame in zip(specs, frames[1:], strict=True):
-        packed = None
-        if spec.get("codec") is None and spec.get("dtype") == "uint8":
-            packed = compress_frame(codec, frame)
-        if packed is not None:
-            spec["codec"] = codec
-        out.append(packed if packed is not None else frame)
+        if spec.get("codec") is None:
+            frame, used = pack_frame(codec, spec.get("dtype"), frame)
+            if used is not None:
+                spec["codec"] = used
+        out.append(frame)
     out[0] = dumps(header)
     return out
 
