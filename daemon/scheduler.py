@@ -35,6 +35,7 @@ class Task:
     batch_key: Hashable | None = None  # None: never batched
     submitted: float = field(default_factory=time.monotonic)
     started: float | None = None
+    codec: str | None = None  # the codec the result goes back in (the request's `accept`)
 
     @property
     def key(self) -> tuple[bytes, str]:

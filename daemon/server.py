@@ -103,8 +103,6 @@ class Server:
         self._keys = self._load_keys()
         self.operations = ops.load_all()
         self._jobs: dict[tuple[bytes, str], Task] = {}
-        # The codec each job's result goes back in, for requests that sent `accept`.
-        self._codecs: dict[tuple[bytes, str], str] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._closing = threading.Event()
@@ -385,7 +383,7 @@ class Server:
             except Exception:  # noqa: BLE001 - an unkeyable job simply runs alone
                 log.exception("batch key failed", extra={"id": req.id, "op": req.op})
         owner = self._owners.get(identity, identity.hex())
-        task = Task(job, operation, identity, owner, batch_key)
+        task = Task(job, operation, identity, owner, batch_key, codec=codec)
         try:
             self.scheduler.admit(task)
         except Busy as busy:
@@ -394,8 +392,6 @@ class Server:
             return
         with self._lock:
             self._jobs[key] = task
-            if codec is not None:
-                self._codecs[key] = codec
         job._emit = lambda fraction, stage: self._push(
             identity, build_progress(job.id, fraction, stage)
         )
@@ -433,11 +429,9 @@ class Server:
 
     def _finish(self, task: Task, frames: list[Any]) -> None:
         """Send a task's final reply and forget it (exactly once per admitted task)."""
-        codec = None
         with self._lock:
             if self._jobs.get(task.key) is task:
                 del self._jobs[task.key]
-                codec = self._codecs.pop(task.key, None)
         now = time.monotonic()
         started = task.started or now
         try:
@@ -457,7 +451,7 @@ class Server:
             },
         )
         # On the lane's thread, not the socket loop: compressing takes milliseconds.
-        self._push(task.identity, compress_reply(frames, codec))
+        self._push(task.identity, compress_reply(frames, task.codec))
 
     def _thread_lane(self) -> None:
         while not self._closing.is_set():
