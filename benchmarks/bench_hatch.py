@@ -1,5 +1,5 @@
-"""Hatching speed on this CPU: DM against pix2pix's unet_256, eager against ONNX Runtime,
-and the daemon's pipeline at 256², 512² and 1024² canvases, all in the same run.
+"""Hatching speed on this CPU: DM against pix2pix's unet_256, eager fp32 against ONNX Runtime
+and against bfloat16, and the daemon's pipeline at 256², 512² and 1024², all in one run.
 
     .venv/bin/python benchmarks/bench_hatch.py [--threads 2] [--repeats 15]
 
@@ -12,6 +12,7 @@ random. Times are medians of wall-clock milliseconds per 256x256 image, batch 1.
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import sys
 import tempfile
@@ -26,6 +27,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from daemon import device  # noqa: E402
 from daemon.hatch.gnomon import render_gnomon  # noqa: E402
 from daemon.hatch.infer import HatchModel, hatch_canvas  # noqa: E402
 from daemon.models.hatch_nets import (  # noqa: E402
@@ -83,6 +85,12 @@ def main(argv: list[str] | None = None) -> int:
         (f"DM ngf{dm.cfg.ngf} ({count_parameters(dm.gen) / 1e6:.1f}M), eager", "256²", dm_ms)
     )
 
+    dm_bf16 = HatchModel(copy.deepcopy(dm.gen), dm.cfg, dm.card)
+    dm_bf16.use_cpu_bf16()
+    bf16_ms = median_ms(lambda: dm_bf16.run(x, x, t, None), args.repeats)
+    native = "native" if device.cpu_bf16_native() else "emulated: no AMX / AVX-512 BF16"
+    rows.append((f"DM, torch bf16 channels-last ({native})", "256²", bf16_ms))
+
     ort_ms = None
     try:
         import onnxruntime  # noqa: F401
@@ -95,11 +103,11 @@ def main(argv: list[str] | None = None) -> int:
             dm_ort.use_onnx(str(path), threads=args.threads)
             ort_ms = median_ms(lambda: dm_ort.run(x, x, t, None), args.repeats)
             rows.append(("DM, ONNX Runtime", "256²", ort_ms))
-            e2e_models = [("eager", dm), ("ONNX Runtime", dm_ort)]
+            e2e_models = [("eager", dm), ("ONNX Runtime", dm_ort), ("bf16", dm_bf16)]
             e2e = end_to_end(e2e_models, args.repeats)
     except ImportError as exc:
         print(f"(ONNX Runtime or onnx not installed: {exc}; eager only)")
-        e2e = end_to_end([("eager", dm)], args.repeats)
+        e2e = end_to_end([("eager", dm), ("bf16", dm_bf16)], args.repeats)
 
     print(f"hatching benchmark: {args.threads} torch/ORT threads, DM = {dm_what}\n")
     print(f"| {'network':<44} | size | median ms | vs pix2pix |")
@@ -108,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name:<44} | {size} | {ms:9.1f} | {p2p_ms / ms:9.1f}x |")
     if ort_ms is not None:
         print(f"\nONNX Runtime vs eager torch for DM: {dm_ms / ort_ms:.2f}x faster")
+        print(f"torch bf16 vs ONNX Runtime (fp32) for DM: {ort_ms / bf16_ms:.2f}x faster")
     print("\nend to end (`hatch` pipeline: framing, gnomon, texture, network, map back):")
     print(f"| {'canvas':<10} | {'backend':<13} | median ms |")
     print(f"|{'-' * 12}|{'-' * 15}|-----------|")

@@ -19,6 +19,7 @@ Then naive all-pairs vs pruned candidates on tiled drawings of ~50, 200 and 500 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -163,9 +164,28 @@ def drawings(per_source: int, pens: tuple[float, ...], sources: tuple[str, ...])
                 yield pen, make_sample(source, "test", index, size=512, pen_width=pen)
 
 
+def fp32_twin(seg):  # noqa: ANN001, ANN201 - a Segmenter or None
+    """The shipped net on ONNX Runtime in fp32, when the default runs in bf16 (a CPU with
+    native bf16): the two rows show what the faster precision costs, in the same run."""
+    if seg is None or not seg.backend.endswith("bf16"):
+        return None
+    from daemon.vector.segment import Segmenter
+
+    old = os.environ.get("DHI_SEG_BACKEND")
+    os.environ["DHI_SEG_BACKEND"] = "onnx"
+    try:
+        return Segmenter.load(seg.name)
+    finally:
+        if old is None:
+            os.environ.pop("DHI_SEG_BACKEND")
+        else:
+            os.environ["DHI_SEG_BACKEND"] = old
+
+
 def methods(seg) -> dict[str, Callable]:
     dhi_name = "DHI (U-Net masks)" if seg is not None else "DHI (classical masks, no weights)"
     segm = seg if seg is not None else "classical"
+    twin = fp32_twin(seg)
 
     def dhi(i_max: int) -> Callable:
         return lambda s: dhi_drawing(vectorise(s.image, VectorParams(i_max=i_max), segm))
@@ -178,6 +198,12 @@ def methods(seg) -> dict[str, Callable]:
     out = {
         dhi_name: dhi(10),
         dhi_name.replace("DHI", "DHI i=0"): dhi(0),
+    }
+    if twin is not None:
+        out["DHI (U-Net masks, fp32 ONNX Runtime)"] = lambda s: dhi_drawing(
+            vectorise(s.image, VectorParams(), twin)
+        )
+    out |= {
         "DHI (ground-truth masks, upper bound)": dhi_gt(10),
         "DHI i=0 (ground-truth masks)": dhi_gt(0),
         "Guo-Hall + sknw": lambda s: guo_hall(s.image),
@@ -221,7 +247,9 @@ def quality_table(
         f"Held-out test split, 512², {per_source} drawings per source ({', '.join(sources)}) "
         f"per pen width ({len(sources) * per_source} per width); segmenter: "
         + (
-            "U-Net daemon/weights/seg.pt" if seg is not None else "none installed (classical masks)"
+            f"U-Net daemon/weights/seg.pt on {seg.backend}"
+            if seg is not None
+            else "none installed (classical masks)"
         ),
         "",
         "| pen | method | " + " | ".join(HEAD) + " | median ms |",

@@ -8,6 +8,7 @@ of hard-coding a device; worker processes get the device through $DHI_DEVICE.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import re
@@ -95,6 +96,24 @@ def dtype() -> Any:
     import torch
 
     return torch.float16 if is_cuda() else torch.float32
+
+
+def precision_name(dtype: Any) -> str:
+    """The short name of a torch dtype ("fp16", "bf16", "fp32"), as `info` names backends."""
+    names = {"torch.float16": "fp16", "torch.bfloat16": "bf16", "torch.float32": "fp32"}
+    return names.get(str(dtype), str(dtype).removeprefix("torch."))
+
+
+@functools.cache
+def cpu_bf16_native() -> bool:
+    """True when this CPU does bfloat16 arithmetic in hardware (AMX tiles or AVX-512 BF16).
+    Elsewhere oneDNN emulates bf16 and it is slower than fp32, so models keep fp32."""
+    import torch
+
+    try:
+        return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch without these probes: assume not
+        return False
 
 
 def prepare(model: Any) -> Any:

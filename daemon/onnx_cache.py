@@ -8,12 +8,14 @@ mid-export never leaves a half-written graph that a later start would load.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 OPSET = 17
+log = logging.getLogger("dhi.backend")
 
 
 def cache_dir() -> Path:
@@ -50,10 +52,27 @@ def cpu_session(path: Path | str, threads: int) -> Any:
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
+BACKENDS = ("auto", "onnx", "torch", "bf16")
+
+
 def backend_wanted(env: str) -> str:
-    """ "onnx" unless the environment variable ``env`` says "torch" (or onnx is missing)."""
-    if os.environ.get(env, "auto").lower() == "torch":
+    """The CPU backend a model runs on: "bf16", "onnx" or "torch", from ``$env``.
+
+    ``auto`` (the default) picks eager torch in bfloat16 where the CPU computes bf16 in
+    hardware (AMX or AVX-512 BF16: 1.5-1.8x faster than ONNX Runtime in fp32 there, and the
+    graphs it yields are the same, benchmarks/bench_seg.py), else ONNX Runtime in fp32 when
+    it is installed, else eager torch in fp32. ``onnx``, ``torch`` and ``bf16`` force one.
+    """
+    from daemon import device
+
+    want = os.environ.get(env, "auto").strip().lower()
+    if want not in BACKENDS:
+        log.warning("%s=%r is not one of %s; using auto", env, want, ", ".join(BACKENDS))
+        want = "auto"
+    if want == "torch":
         return "torch"
+    if want == "bf16" or (want == "auto" and device.cpu_bf16_native()):
+        return "bf16"
     try:
         import onnx  # noqa: F401
         import onnxruntime  # noqa: F401

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -9,6 +10,13 @@ import pytest
 from daemon_harness import DaemonProcess, free_port, start_daemon, stop_daemon
 
 __all__ = ["DaemonProcess", "free_port", "start_daemon", "stop_daemon"]
+
+# The models' CPU backend follows the CPU (daemon/onnx_cache.py `backend_wanted`: bf16 where it
+# is native, else ONNX Runtime). The suite pins ONNX Runtime in fp32, for this process and the
+# daemons it starts, so that its expectations hold on every machine; the bf16 path has tests
+# of its own (tests/daemon/test_daemon_cpu_backend.py). Export DHI_*_BACKEND to override.
+os.environ.setdefault("DHI_SEG_BACKEND", "onnx")
+os.environ.setdefault("DHI_HATCH_BACKEND", "onnx")
 
 
 @pytest.fixture(scope="session")

@@ -158,6 +158,8 @@ class HatchModel:
         self._lock = threading.Lock()  # noise masks live on the modules during a call
         self._device = "cpu"  # the daemon device `gen` was last moved for
         self._where, self._dtype = "cpu", torch.float32  # where `gen` is now
+        self._cpu_dtype = torch.float32  # the precision on the CPU (bf16 where native)
+        self._channels_last = False
 
     @classmethod
     def from_state(cls, state: dict[str, Any], card: dict[str, Any]) -> HatchModel:
@@ -177,18 +179,30 @@ class HatchModel:
 
     def to_device(self, where: str, dtype: torch.dtype) -> None:
         """Move the eager generator to a device and dtype; its inputs and dropout masks
-        follow, and its outputs come back as fp32 numpy (what the rest of the pipeline uses)."""
-        self.gen.to(device=torch.device(where), dtype=dtype).eval()
+        follow, and its outputs come back as fp32 numpy (what the rest of the pipeline uses).
+        Reduced precision on the CPU runs channels-last, where oneDNN's bf16 kernels are fast."""
+        self._channels_last = where == "cpu" and dtype != torch.float32
+        layout = torch.channels_last if self._channels_last else torch.contiguous_format
+        self.gen.to(device=torch.device(where), dtype=dtype, memory_format=layout).eval()
         self._where, self._dtype = where, dtype
         if where != "cpu" or dtype != torch.float32:
-            self.backend = f"torch-{where}-{'fp16' if dtype == torch.float16 else str(dtype)}"
+            self.backend = f"torch-{where}-{device.precision_name(dtype)}"
+
+    def use_cpu_bf16(self) -> None:
+        """Run on the CPU in bfloat16 from now on (and again whenever the daemon's device
+        comes back to the CPU): for CPUs with native bf16, see onnx_cache.backend_wanted."""
+        with self._lock:
+            self._cpu_dtype = torch.bfloat16
+            self.onnx = None
+            self.to_device("cpu", torch.bfloat16)
 
     def _on_device(self) -> None:
-        """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA. Lazy, so a
-        daemon whose models run in worker processes never claims GPU memory itself."""
+        """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA, and on the
+        CPU the precision chosen at load. Lazy, so a daemon whose models run in worker
+        processes never claims GPU memory itself."""
         want = device.current()
         if self._device != want:
-            self.to_device(want, device.dtype())
+            self.to_device(want, device.dtype() if device.is_cuda() else self._cpu_dtype)
             self._device = want
 
     def _noise(
@@ -242,8 +256,11 @@ class HatchModel:
                 self._on_device()
                 dev, dt = torch.device(self._where), self._dtype
                 noise = None if masks is None else [torch.from_numpy(m).to(dev, dt) for m in masks]
+                inputs = [torch.from_numpy(a).to(dev, dt) for a in arrays]
+                if self._channels_last:
+                    inputs = [t.contiguous(memory_format=torch.channels_last) for t in inputs]
                 with noise_masks(self.gen, noise):
-                    res = self.gen(*(torch.from_numpy(a).to(dev, dt) for a in arrays))
+                    res = self.gen(*inputs)
                 out = {k: v.float().cpu().numpy() for k, v in res.items()}
         return {k: v[:, :, y0:y1, x0:x1] for k, v in out.items()}
 

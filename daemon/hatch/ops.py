@@ -109,7 +109,8 @@ def onnx_path(name: str, card: dict[str, Any]) -> Path:
 
 
 def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
-    """Move `model` to ONNX Runtime (1.06x faster than eager torch on an idle
+    """Move `model` to eager torch in bf16 where the CPU has native bf16 (1.5x faster than
+    ONNX Runtime there), else to ONNX Runtime (1.06x faster than eager torch on an idle
     2-core CPU, 2-10x under load: benchmarks/bench_hatch.py). The ONNX copy is traced from
     the loaded fp16 weights once and cached by their sha256 (daemon/onnx_cache.py). In the
     daemon the first request starts the export in the background while torch serves;
@@ -121,7 +122,12 @@ def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
     if device.is_cuda():  # ONNX Runtime here is the CPU build: eager torch, fp16, on the GPU
         model.backend_note = f"--device {device.current()}: torch in fp16"
         return
-    if onnx_cache.backend_wanted("DHI_HATCH_BACKEND") != "onnx":
+    wanted = onnx_cache.backend_wanted("DHI_HATCH_BACKEND")
+    if wanted == "bf16":
+        model.use_cpu_bf16()
+        model.backend_note = "this CPU has native bf16 (or DHI_HATCH_BACKEND=bf16): torch in bf16"
+        return
+    if wanted != "onnx":
         model.backend_note = "DHI_HATCH_BACKEND=torch or onnx/onnxruntime not installed"
         return
     path = onnx_path(name, model.card)

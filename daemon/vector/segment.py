@@ -55,6 +55,7 @@ class Segmenter:
     _followed: tuple[str, str] = field(default=("cpu", "torch.float32"), init=False, repr=False)
     _where: str = field(default="cpu", init=False, repr=False)
     _dtype: Any = field(default=None, init=False, repr=False)  # None: fp32
+    _cpu_dtype: Any = field(default=None, init=False, repr=False)  # on the CPU; None: fp32
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @classmethod
@@ -72,14 +73,24 @@ class Segmenter:
         return seg
 
     def attach_onnx(self) -> None:
-        """Run on ONNX Runtime from now on, unless it is missing or DHI_SEG_BACKEND=torch.
-        On CUDA the net moves to the GPU in fp16 instead (ONNX Runtime here is CPU-only)."""
+        """Pick the CPU backend (daemon/onnx_cache.py `backend_wanted`): bf16 eager torch on a
+        CPU with native bf16, else ONNX Runtime, unless it is missing or
+        DHI_SEG_BACKEND says otherwise. On CUDA the net moves to the GPU in fp16 instead
+        (ONNX Runtime here is CPU-only)."""
+        import torch
+
         from daemon import device, onnx_cache
 
         if device.is_cuda():
             self._on_device()
             return
-        if onnx_cache.backend_wanted("DHI_SEG_BACKEND") != "onnx":
+        wanted = onnx_cache.backend_wanted("DHI_SEG_BACKEND")
+        if wanted == "bf16":
+            self._cpu_dtype = torch.bfloat16
+            self.to_device("cpu", torch.bfloat16)
+            self._followed = ("cpu", str(torch.bfloat16))
+            return
+        if wanted != "onnx":
             return
         try:
             path = onnx_cache.ensure_exported(
@@ -126,27 +137,33 @@ class Segmenter:
     def to_device(self, where: str, dtype: Any) -> None:
         """Move the eager net to a device and dtype. Anywhere but the CPU in fp32 it runs as
         eager torch (the ONNX session, fp32 on the CPU, is bypassed); its inputs follow and
-        its probabilities come back as fp32 numpy."""
+        its probabilities come back as fp32 numpy. Reduced precision on the CPU runs
+        channels-last, the layout oneDNN's bf16 convolutions are fast in."""
         import torch
 
+        from daemon import device
+
         with self._lock:
-            self.model.to(device=torch.device(where), dtype=dtype).eval()
+            low_cpu = where == "cpu" and dtype != torch.float32
+            layout = torch.channels_last if low_cpu else torch.contiguous_format
+            self.model.to(device=torch.device(where), dtype=dtype, memory_format=layout).eval()
             self._where, self._dtype = where, dtype
             if where == "cpu" and dtype == torch.float32:
                 self.backend = "onnxruntime" if self.session is not None else "torch"
             else:
-                kind = "fp16" if dtype == torch.float16 else str(dtype).removeprefix("torch.")
-                self.backend = f"torch-{where}-{kind}"
+                self.backend = f"torch-{where}-{device.precision_name(dtype)}"
             self.card = {**self.card, "backend": self.backend}
 
     def _on_device(self) -> None:
-        """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA. Lazy, so a
-        process that never segments never claims GPU memory."""
+        """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA, and on the
+        CPU the precision `attach_onnx` chose. Lazy, so a process that never segments never
+        claims GPU memory."""
         from daemon import device
 
-        want = (device.current(), str(device.dtype()))
+        dtype = device.dtype() if device.is_cuda() or self._cpu_dtype is None else self._cpu_dtype
+        want = (device.current(), str(dtype))
         if self._followed != want:
-            self.to_device(want[0], device.dtype())
+            self.to_device(want[0], dtype)
             self._followed = want
 
     def _uses_onnx(self) -> bool:
@@ -167,7 +184,10 @@ class Segmenter:
                 # uint8 crosses to the device (a quarter of the bytes), is scaled there in
                 # fp32 as on the CPU, then cast to the net's dtype.
                 x = image_to_tensor(torch.from_numpy(canvases).to(self._where))[:, None]
-                logits = self.model(x.to(self._dtype or torch.float32)).float()
+                x = x.to(self._dtype or torch.float32)
+                if self._where == "cpu" and x.dtype != torch.float32:
+                    x = x.contiguous(memory_format=torch.channels_last)
+                logits = self.model(x).float()
             # Softmax in fp32: in fp16 the small classes' probabilities would lose digits.
             prob = torch.softmax(logits, dim=1).cpu()
         return prob.numpy()
