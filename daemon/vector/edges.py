@@ -256,7 +256,9 @@ def drop_shortcuts(
     for a, b in edges:
         adj.setdefault(a, set()).add(b)
         adj.setdefault(b, set()).add(a)
-    by_length = sorted(edges, key=lambda e: -float(np.hypot(*(pts[e[0]] - pts[e[1]]))))
+    ab = np.asarray(edges, np.int64)
+    lengths = np.hypot(*(pts[ab[:, 0]] - pts[ab[:, 1]]).T)
+    by_length = [edges[k] for k in np.argsort(-lengths, kind="stable")]
     removed: set[tuple[int, int]] = set()
     for a, b in by_length:
         if len(adj[a]) < 2 or len(adj[b]) < 2:
@@ -304,13 +306,13 @@ def render_graph(
 ) -> np.ndarray:
     """Î: the graph drawn with OpenCV at the pen width (float32 H x W, 1 = ink)."""
     img = np.zeros(shape, np.uint8)
-    thickness = max(1, int(round(pen_width - 1)))  # cv2 draws about thickness + 1 px wide
-    shift = 4  # sub-pixel end points
-    scale = 1 << shift
-    for a, b in edges:
-        pa = (int(round(points[a, 0] * scale)), int(round(points[a, 1] * scale)))
-        pb = (int(round(points[b, 0] * scale)), int(round(points[b, 1] * scale)))
-        cv2.line(img, pa, pb, 1, thickness, cv2.LINE_8, shift)
+    if edges:
+        thickness = max(1, int(round(pen_width - 1)))  # cv2 draws about thickness + 1 px wide
+        shift = 4  # sub-pixel end points
+        ends = np.asarray(points, np.float64)[np.asarray(edges, np.int64)]  # (E, 2, 2)
+        fixed = np.round(ends * (1 << shift)).astype(np.int32)
+        # One call for all segments: each two-point polyline is the cv2.line it replaces.
+        cv2.polylines(img, list(fixed), False, 1, thickness, cv2.LINE_8, shift)
     return img.astype(np.float32)
 
 
@@ -379,9 +381,15 @@ def infer_edges(
         half_v = inner & ((s.along_v <= s.along_u) | short[s.owner])
     ink_f = np.ascontiguousarray(ink, dtype=np.float32)
 
+    selected: dict[bytes, list[tuple[int, int]]] = {}
+
     def select(accept: np.ndarray) -> list[tuple[int, int]]:
-        chosen = [(int(a), int(b)) for a, b in pairs[accept]]
-        return drop_shortcuts(pts, chosen, corridor)
+        # Thresholds often move without changing which pairs pass: reuse that graph.
+        key = np.packbits(accept).tobytes()
+        if key not in selected:
+            chosen = [(int(a), int(b)) for a, b in pairs[accept]]
+            selected[key] = drop_shortcuts(pts, chosen, corridor)
+        return list(selected[key])
 
     current = select(eta > tau)
     history = [current]

@@ -25,6 +25,7 @@ class Vertices:
 
     points: np.ndarray  # (N, 2) float32 (x, y)
     labels: np.ndarray  # H x W int32: 0 off-island, k + 1 on vertex k's island
+    areas: np.ndarray | None = None  # (N,) pixels per island; None: count them from labels
 
     def __len__(self) -> int:
         return len(self.points)
@@ -83,8 +84,11 @@ def find_vertices(
     slices = ndimage.find_objects(islands)
     faint = np.zeros(n + 1, bool)
     if expected_radius:
-        peaks = ndimage.maximum(prob, islands, np.arange(n + 1))
-        faint = (areas < faint_fraction * typical) & (np.asarray(peaks) < sure_peak)
+        # Per-island peak over the island pixels only (ndimage.maximum sorts the whole map).
+        r, c = np.nonzero(islands)
+        peaks = np.zeros(n + 1, np.float32)
+        np.maximum.at(peaks, islands[r, c], prob[r, c])
+        faint = (areas < faint_fraction * typical) & (peaks < sure_peak)
     for k, sl in enumerate(slices, start=1):
         if sl is None or areas[k] < min_area or faint[k]:
             continue
@@ -104,7 +108,8 @@ def find_vertices(
     wsum = np.bincount(lab, weights=w, minlength=count + 1)[1:]
     x = np.bincount(lab, weights=w * cols, minlength=count + 1)[1:] / wsum
     y = np.bincount(lab, weights=w * rows, minlength=count + 1)[1:] / wsum
-    return Vertices(np.stack([x, y], axis=1).astype(np.float32), labels)
+    areas = np.bincount(lab, minlength=count + 1)[1:]
+    return Vertices(np.stack([x, y], axis=1).astype(np.float32), labels, areas)
 
 
 # ---- degree-2 chain vertices along curved ink -----------------------------------------------
@@ -485,5 +490,7 @@ def chain_vertices(
 def island_radii(vertices: Vertices) -> np.ndarray:
     """Equivalent-disc radius of each vertex's island (0 for none), px."""
     n = len(vertices)
-    areas = np.bincount(vertices.labels.ravel(), minlength=n + 1)[1 : n + 1]
-    return np.sqrt(areas / np.pi).astype(np.float64)
+    areas = vertices.areas
+    if areas is None:
+        areas = np.bincount(vertices.labels.ravel(), minlength=n + 1)[1 : n + 1]
+    return np.sqrt(np.asarray(areas, np.float64) / np.pi)
