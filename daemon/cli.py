@@ -102,6 +102,14 @@ def cmd_info(args: argparse.Namespace) -> int:
     ]:
         state = "ok" if m["available"] else f"UNAVAILABLE: {m['reason']}"
         print(f"  {m['name']:<14} {m['variant']:<6} {(m['sha256'] or '')[:12]:<13} {state}")
+    backends = info.get("backends") or {}
+    if backends:
+        native = backends.get("cpu_bf16_native")
+        note = "" if native is None else f" (bf16 in hardware: {'yes' if native else 'no'})"
+        print(
+            f"backends: segmentation {backends.get('segmentation')}, "
+            f"hatching {backends.get('hatching')}{note}"
+        )
     print("limits:")
     for key, value in info["limits"].items():
         print(f"  {key:<20} {value}")

@@ -79,3 +79,17 @@ def backend_wanted(env: str) -> str:
     except ImportError:
         return "torch"
     return "onnx"
+
+
+def describe_backends() -> dict[str, Any]:
+    """What `info` says about how the models run: the backend each would take now, and why."""
+    from daemon import device
+
+    if device.is_cuda():
+        return {"segmentation": "torch-cuda-fp16", "hatching": "torch-cuda-fp16"}
+    names = {"bf16": "torch-cpu-bf16", "onnx": "onnxruntime", "torch": "torch"}
+    return {
+        "segmentation": names[backend_wanted("DHI_SEG_BACKEND")],
+        "hatching": names[backend_wanted("DHI_HATCH_BACKEND")],
+        "cpu_bf16_native": device.cpu_bf16_native(),
+    }

@@ -578,7 +578,7 @@ class Server:
             ]
 
     def describe(self) -> dict[str, Any]:
-        from daemon import weights
+        from daemon import onnx_cache, weights
 
         return {
             "version": __version__,
@@ -593,6 +593,7 @@ class Server:
             "limits": self.limits.as_dict(),
             "jobs_in_flight": len(self._jobs),
             "device": device.current(),
+            "backends": onnx_cache.describe_backends(),
             "curve": self.authenticator is not None,
         }
 

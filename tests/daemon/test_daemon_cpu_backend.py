@@ -12,7 +12,7 @@ import pytest
 import torch
 from daemon_harness import start_daemon, stop_daemon
 
-from daemon import device, onnx_cache, weights
+from daemon import cli, device, onnx_cache, weights
 from daemon.client import Client
 from daemon.hatch.infer import HatchModel
 from daemon.imageio import load_image, to_gray_on_white
@@ -109,13 +109,19 @@ def test_bf16_hatching_model_gives_the_fp32_sketch() -> None:
 
 
 @needs_seg
-def test_a_bf16_daemon_says_so_and_vectorises(tmp_path: Path) -> None:
+def test_a_bf16_daemon_says_so_and_vectorises(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     d = start_daemon(tmp_path, "--workers", "1", env={"DHI_SEG_BACKEND": "bf16"})
     try:
         gray = to_gray_on_white(load_image(SAMPLES / "hershey_6_pen4.png"))
         with Client(d.endpoint, timeout=180) as c:
+            backends = c.info()["backends"]
             res = c.call("vectorise", {}, [("image", gray[:, :, None])])
+        assert cli.main(["info", "--endpoint", d.endpoint]) == 0
     finally:
         stop_daemon(d)
+    assert backends["segmentation"] == "torch-cpu-bf16" and backends["hatching"] == "onnxruntime"
+    assert "backends: segmentation torch-cpu-bf16, hatching onnxruntime" in capsys.readouterr().out
     assert res.result["info"]["backend"] == "torch-cpu-bf16"
     assert len(res.result["vertices"]) >= 2 and len(res.result["edges"]) >= 1

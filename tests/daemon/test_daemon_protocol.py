@@ -36,6 +36,9 @@ def test_ping_and_info(daemon):
     assert {"ping", "info", "cancel", "sleep"} <= names
     assert info["limits"]["max_pixels"] > 0
     assert isinstance(info["models"], list)
+    # The suite pins ONNX Runtime (tests/conftest.py); the daemon says what it will use.
+    assert info["backends"]["segmentation"] == info["backends"]["hatching"] == "onnxruntime"
+    assert info["backends"]["cpu_bf16_native"] in (True, False)
 
 
 def test_progress_then_result(daemon):
