@@ -348,7 +348,15 @@ class DirectGenerator(nn.Module):
 
 
 class SplitGenerator(nn.Module):
-    """SP / SE: (contour, hint) -> 4 masks; (masks, 4 textures) -> sketch (Eq. 4.5)."""
+    """SP / SE: (contour, hint) -> 4 masks; (masks, 4 textures) -> sketch (Eq. 4.5).
+
+    The masks are binary, so G1 predicts their logits and training scores them with
+    cross-entropy (training/hatch/train.py); tanh(z / 2) = 2·sigmoid(z) - 1 maps them to the
+    [-1, 1] grey of every other image. (With L1 on a tanh output, the first CPU run's G1
+    settled on "no mask anywhere" within 2,000 iterations: output std 0.001, tanh saturated,
+    the gradient gone, and G2 hatched the whole canvas.) In training mode the logits are
+    returned too, as "mask_logits".
+    """
 
     in_channels = 6
 
@@ -356,17 +364,19 @@ class SplitGenerator(nn.Module):
         super().__init__()
         se = cfg.variant == "se"
         tam = cfg.head == "tam"
-        self.g1 = _unet(cfg, 2, len(MASKS), se=se)
+        self.g1 = _unet(cfg, 2, len(MASKS), se=se, tanh=False)
         self.g2 = _unet(cfg, len(MASKS) + len(TONES), N_TONES if tam else 1, se=se, tanh=not tam)
         self.head: nn.Module | None = TonalArtMapHead() if tam else None
 
     def forward(self, cnt: torch.Tensor, ill: torch.Tensor, tex: torch.Tensor) -> dict:
-        masks = self.g1(torch.cat([cnt, ill], dim=1))
+        logits = self.g1(torch.cat([cnt, ill], dim=1))
+        masks = torch.tanh(0.5 * logits)
         y = self.g2(torch.cat([masks, tex], dim=1))
+        out = {"masks": masks, "mask_logits": logits} if self.training else {"masks": masks}
         if self.head is None:
-            return {"masks": masks, "sketch": y}
+            return {**out, "sketch": y}
         tones = torch.softmax(y, dim=1)
-        return {"masks": masks, "sketch": self.head.render(tones, cnt, tex), "tones": tones}
+        return {**out, "sketch": self.head.render(tones, cnt, tex), "tones": tones}
 
 
 def build_generator(cfg: HatchNetConfig) -> DirectGenerator | SplitGenerator:

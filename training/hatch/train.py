@@ -8,8 +8,9 @@ ground truth) and `config.toml`-equivalent `config.json`.
 Losses follow pix2pix/SHAD3S: vanilla GAN (BCE with logits) on a conditional 70x70
 PatchGAN, plus lambda_L1 * L1 (100). `gan_mode = "lsgan"` swaps BCE for least squares
 (pix2pix's --gan_mode lsgan): when D wins outright, BCE's generator term saturates and its
-gradient only fights L1, while the squared error keeps pulling fakes towards "real". For SP/SE the mask and sketch terms are summed
-(Eq. 4.5-4.6). With `baseline = true` an L1-only twin of the generator trains on the
+gradient only fights L1, while the squared error keeps pulling fakes towards "real". For SP/SE
+the mask and sketch terms are summed (Eq. 4.5-4.6); the binary masks are scored with
+cross-entropy on G1's logits rather than L1. With `baseline = true` an L1-only twin of the generator trains on the
 very same batches, so the "GAN vs plain U-Net" comparison has an equal budget.
 
 `torchrun --nproc_per_node N -m training.hatch.train --config ddp` runs DDP: each rank
@@ -195,9 +196,17 @@ class Trainer:
             loss_d.backward()
             run.opt_d.step()
             losses["d"] = float(loss_d.detach())
-        # G step: lambda * L1 (+ the adversarial term, D frozen for it).
-        loss_l1 = sum(F.l1_loss(out[k], v) for k, v in targets.items())
+        # G step: lambda * (L1 of the sketch + the masks' cross-entropy) (+ the adversarial
+        # term, D frozen for it). The masks are binary: cross-entropy on G1's logits keeps a
+        # gradient where L1 through a saturated tanh has none (daemon/models/hatch_nets.py).
+        loss_l1 = F.l1_loss(out["sketch"], targets["sketch"])
         loss_g = cfg.lambda_l1 * loss_l1
+        if "masks" in targets:
+            loss_mask = F.binary_cross_entropy_with_logits(
+                out["mask_logits"], (targets["masks"] + 1.0) * 0.5
+            )
+            loss_g = loss_g + cfg.lambda_l1 * loss_mask
+            losses["mask_bce"] = float(loss_mask.detach())
         if run.disc is not None:
             disc = self._unwrap(run.disc)
             for p in run.disc.parameters():
