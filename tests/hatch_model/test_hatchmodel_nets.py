@@ -47,6 +47,14 @@ def test_hatchmodel_generator_channels_and_range(variant: str) -> None:
         assert gen.g2.down[0].conv.in_channels == 8  # 4 masks + 4 textures
 
 
+def test_hatchmodel_split_masks_are_the_logits_squashed_to_grey() -> None:
+    gen = build_generator(HatchNetConfig(variant="sp", **SMALL)).train()
+    out = gen(*inputs())
+    assert torch.allclose(out["masks"], 2 * torch.sigmoid(out["mask_logits"]) - 1, atol=1e-6)
+    with torch.no_grad():
+        assert "mask_logits" not in gen.eval()(*inputs())  # inference: masks only
+
+
 def test_hatchmodel_unet_width_and_depth_configurable() -> None:
     for ngf, depth in ((8, 3), (16, 7)):
         net = UNetGenerator(6, 1, ngf=ngf, depth=depth)

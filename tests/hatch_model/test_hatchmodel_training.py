@@ -73,6 +73,8 @@ def test_hatchmodel_real_training_steps_lower_the_loss(tmp_path: Path, variant: 
         last = trainer.step_run(run, batch)
     assert {"d", "g_adv", "l1"} <= set(first)
     assert last["l1"] < first["l1"]
+    if variant != "dm":  # the masks' cross-entropy falls too (L1 through tanh once stalled)
+        assert last["mask_bce"] < first["mask_bce"]
 
 
 def test_hatchmodel_gan_losses_match_hand_computed_values(tmp_path: Path) -> None:
