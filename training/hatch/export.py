@@ -63,6 +63,23 @@ def measure_framing(data_root: Path, ids: list[str], size: int, limit: int = 400
     }
 
 
+DESCRIPTIONS = {
+    "dm": "SHAD3S direct model (thesis §4.5): U-Net generator (contour, gnomon hint, "
+    "4 tone textures -> sketch), trained with a 70x70 PatchGAN, L1 x100 + GAN",
+    "sp": "SHAD3S split model (thesis Eq. 4.5): G1 (contour, gnomon hint -> highlight, "
+    "midtone, shade, shadow masks), G2 (masks, 4 tone textures -> sketch), two 70x70 "
+    "PatchGANs, L1 x100 on the sketch + cross-entropy x100 on the masks + GAN",
+    "se": "SHAD3S split model with squeeze-and-excitation gates on the decoders (thesis §4.5)",
+}
+
+
+def describe(variant: str, run: str) -> str:
+    """The model card's one-line description of a variant's generator (or its L1 twin)."""
+    if run != "gan":
+        return "L1-only U-Net baseline (same generator, no discriminator)"
+    return DESCRIPTIONS.get(variant, f"SHAD3S {variant} model")
+
+
 def export(
     ckpt: Path,
     name: str,
@@ -91,12 +108,7 @@ def export(
     card = {
         "name": name,
         "variant": net.variant,
-        "description": (
-            "SHAD3S direct model (thesis §4.5): U-Net generator (contour, gnomon hint, "
-            "4 tone textures -> sketch), trained with a 70x70 PatchGAN, L1 x100 + GAN"
-            if run == "gan"
-            else "L1-only U-Net baseline (same generator, no discriminator)"
-        ),
+        "description": describe(net.variant, run),
         "net": net.as_dict(),
         "parameters": count_parameters(gen),
         "input_size": int(cfg["size"]),
