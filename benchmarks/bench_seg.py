@@ -62,7 +62,7 @@ def main() -> None:
     if shipped.session is None:
         shipped.to_device("cpu", torch.float32)
         os.environ["DHI_SEG_BACKEND"] = "onnx"
-        shipped.attach_onnx()
+        shipped.pick_backend()
     session = shipped.session
     low = Segmenter(model=copy.deepcopy(shipped.model), spec=spec, card={}, name="bf16")
     low.to_device("cpu", torch.bfloat16)

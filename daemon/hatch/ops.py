@@ -99,8 +99,8 @@ def load_models() -> dict[str, HatchModel | str]:
     return MODELS
 
 
-_ONNX_STARTED: set[str] = set()
-_ONNX_LOCK = threading.Lock()
+_BACKEND_PICKED: set[str] = set()
+_BACKEND_LOCK = threading.Lock()
 
 
 def onnx_path(name: str, card: dict[str, Any]) -> Path:
@@ -108,17 +108,17 @@ def onnx_path(name: str, card: dict[str, Any]) -> Path:
     return onnx_cache.cached_path(name, card.get("sha256"), "g2")
 
 
-def attach_onnx(model: HatchModel, name: str, wait: bool) -> None:
-    """Move `model` to eager torch in bf16 where the CPU has native bf16 (1.5x faster than
+def pick_backend(model: HatchModel, name: str, wait: bool) -> None:
+    """Move `model` to eager torch in bf16 where the CPU has native bf16 (1.9x faster than
     ONNX Runtime there), else to ONNX Runtime (1.06x faster than eager torch on an idle
     2-core CPU, 2-10x under load: benchmarks/bench_hatch.py). The ONNX copy is traced from
     the loaded fp16 weights once and cached by their sha256 (daemon/onnx_cache.py). In the
     daemon the first request starts the export in the background while torch serves;
     in-process callers (`dhi hatch`) wait for it once."""
-    with _ONNX_LOCK:
-        if name in _ONNX_STARTED:
+    with _BACKEND_LOCK:
+        if name in _BACKEND_PICKED:
             return
-        _ONNX_STARTED.add(name)
+        _BACKEND_PICKED.add(name)
     if device.is_cuda():  # ONNX Runtime here is the CPU build: eager torch, fp16, on the GPU
         model.backend_note = f"--device {device.current()}: torch in fp16"
         return
@@ -282,7 +282,7 @@ def parse_hatch(job: Job) -> HatchRequest:
 def prepare(job: Job, req: HatchRequest) -> tuple[Prepared | HatchResult, str]:
     """Steps 1-2 (framing) of one job; an empty canvas comes back already answered."""
     model = req.model
-    attach_onnx(model, weights_name(req.variant), wait=job.context is None)
+    pick_backend(model, weights_name(req.variant), wait=job.context is None)
     texture, tex_name = resolve_texture(job)
     job.progress(0.05, "preparing the canvas")
     grey = to_gray_on_white(np.asarray(req.image))

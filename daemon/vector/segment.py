@@ -68,11 +68,11 @@ class Segmenter:
         fuse_batchnorm(model)
         sha = card.get("sha256")
         seg = cls(model=model, spec=spec, card=card, name=name)
-        seg.attach_onnx()
+        seg.pick_backend()
         record(ModelStatus(name, card.get("variant", "fp16"), sha, True, "", seg.card))
         return seg
 
-    def attach_onnx(self) -> None:
+    def pick_backend(self) -> None:
         """Pick the CPU backend (daemon/onnx_cache.py `backend_wanted`): bf16 eager torch on a
         CPU with native bf16, else ONNX Runtime, unless it is missing or
         DHI_SEG_BACKEND says otherwise. On CUDA the net moves to the GPU in fp16 instead
@@ -156,7 +156,7 @@ class Segmenter:
 
     def _on_device(self) -> None:
         """Follow the daemon's device (`dhi serve --device`), once: fp16 on CUDA, and on the
-        CPU the precision `attach_onnx` chose. Lazy, so a process that never segments never
+        CPU the precision `pick_backend` chose. Lazy, so a process that never segments never
         claims GPU memory."""
         from daemon import device
 

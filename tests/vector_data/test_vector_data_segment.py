@@ -63,7 +63,7 @@ def test_onnx_runtime_matches_eager_torch(
     # The daemon runs the net on ONNX Runtime; its probabilities must be torch's.
     monkeypatch.setenv("DHI_CACHE_DIR", str(tmp_path / "cache"))
     small.session = None
-    small.attach_onnx()
+    small.pick_backend()
     assert small.backend == "onnxruntime" and small.session is not None
     assert list((tmp_path / "cache").glob("segtest-*.onnx"))
     gray = np.random.default_rng(1).integers(0, 256, (45, 70), dtype=np.uint8)
