@@ -40,6 +40,7 @@ from zmq.utils.monitor import recv_monitor_message
 
 from daemon import __version__, device, ops
 from daemon.metrics import Metrics
+from daemon.peers import PeerTable
 from daemon.protocol import (
     PROTOCOL,
     Limits,
@@ -110,7 +111,7 @@ class Server:
         self._outbox: queue.SimpleQueue[list[Any]] = queue.SimpleQueue()
         self.router: zmq.Socket | None = None
         self.bound_endpoint: str | None = None
-        self._peers: dict[int, bytes] = {}  # connection fd -> client identity
+        self._peers = PeerTable()  # connection fd -> client identity
         self._owners: dict[bytes, str] = {}  # client identity -> fairness key
         self.state: dict[str, Any] = {}  # shared, daemon-wide state for feature modules
         self.metrics = Metrics()
@@ -180,9 +181,9 @@ class Server:
             raise
         self.router = router
         self.bound_endpoint = router.getsockopt(zmq.LAST_ENDPOINT).decode()
-        # ROUTER_NOTIFY is a draft API missing from pyzmq's wheels, so disconnects are found
-        # through the socket monitor: its events carry the connection's file descriptor, and
-        # each request's frames carry the same descriptor (SRCFD) for its client identity.
+        # Disconnects are found through the socket monitor, whose events carry the
+        # connection's file descriptor; each request's frames carry the same descriptor
+        # (SRCFD) for its client identity (daemon/peers.py).
         self.monitor = router.get_monitor_socket(zmq.EVENT_DISCONNECTED)
         self.replies = self.ctx.socket(zmq.PULL)
         self.replies.bind(REPLY_ENDPOINT + f"-{id(self)}")
@@ -240,10 +241,10 @@ class Server:
                 events = dict(poller.poll(100))
                 if self.replies in events:
                     self._drain_replies()
+                if self.monitor in events:  # before requests: a closed fd may be reused
+                    self._drain_monitor()
                 if self.router in events:
                     self._drain_requests()
-                if self.monitor in events:
-                    self._drain_monitor()
         finally:
             self._shutdown()
 
@@ -316,8 +317,10 @@ class Server:
             fd = frame.get(zmq.SRCFD)
         except zmq.ZMQError:
             return
-        if self._peers.get(fd) != identity:
-            self._peers[fd] = identity
+        gone = self._peers.seen(fd, identity)
+        if gone is not None:  # that fd's last client has closed; its event comes late
+            self._forget(gone)
+        if identity not in self._owners:
             # With CURVE, fairness and per-client limits follow the artist's key, so that
             # opening more connections does not buy a bigger share.
             owner = identity.hex()
@@ -333,10 +336,13 @@ class Server:
             except zmq.Again:
                 return
             if event["event"] == zmq.EVENT_DISCONNECTED:
-                identity = self._peers.pop(int(event["value"]), None)
+                identity = self._peers.disconnected(int(event["value"]))
                 if identity is not None:
-                    self._client_gone(identity)
-                    self._owners.pop(identity, None)
+                    self._forget(identity)
+
+    def _forget(self, identity: bytes) -> None:
+        self._client_gone(identity)
+        self._owners.pop(identity, None)
 
     def _send(self, identity: bytes, frames: list[Any]) -> None:
         assert self.router is not None
