@@ -24,6 +24,7 @@ if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 from blender_scripts.job_io import JobChannel  # noqa: E402
+from blender_scripts.scene import exr_pass_output  # noqa: E402
 
 CHANNEL = JobChannel("SHAD3S", "render_gnomon.py")
 emit = CHANNEL.emit
@@ -99,21 +100,7 @@ def run(job: dict) -> None:
     vl = sc.view_layers[0]
     vl.use_pass_diffuse_direct = True
     vl.use_pass_diffuse_color = True
-    sc.use_nodes = True
-    nt = sc.node_tree
-    for n in list(nt.nodes):
-        nt.nodes.remove(n)
-    rl = nt.nodes.new("CompositorNodeRLayers")
-    comp = nt.nodes.new("CompositorNodeComposite")
-    nt.links.new(rl.outputs["Image"], comp.inputs[0])
-    fo = nt.nodes.new("CompositorNodeOutputFile")
-    fo.format.file_format = "OPEN_EXR"
-    fo.format.color_depth = "32"
-    fo.format.exr_codec = "NONE"
-    fo.file_slots.clear()
-    for name in ("DiffDir", "DiffCol"):
-        fo.file_slots.new(name)
-        nt.links.new(rl.outputs[name], fo.inputs[name])
+    fo = exr_pass_output(sc, ("DiffDir", "DiffCol"))
 
     for k, light in enumerate(job["lights"]):
         out = os.path.join(job["out_dir"], f"light{k:03d}")

@@ -313,6 +313,14 @@ def setup_stage(size: int, samples: int, line_px: float, threads: int = 1) -> St
     ls.linestyle.thickness = 1.0
     ls.linestyle.caps = "ROUND"
 
+    return Stage(sc, solids, cam, sun, exr_pass_output(sc, PASSES), mat)
+
+
+def exr_pass_output(sc, passes) -> bpy.types.Node:
+    """A compositor that writes each named render pass to a 32-bit EXR (File Output node).
+
+    Set the returned node's ``base_path`` before each render.
+    """
     sc.use_nodes = True
     nt = sc.node_tree
     for n in list(nt.nodes):
@@ -325,10 +333,10 @@ def setup_stage(size: int, samples: int, line_px: float, threads: int = 1) -> St
     fo.format.color_depth = "32"
     fo.format.exr_codec = "NONE"  # uncompressed scanlines: training.hatch_data.exr reads them
     fo.file_slots.clear()
-    for name in PASSES:
+    for name in passes:
         fo.file_slots.new(name)
         nt.links.new(rl.outputs[name], fo.inputs[name])
-    return Stage(sc, solids, cam, sun, fo, mat)
+    return fo
 
 
 def place_camera(stage: Stage, location, target, lens_mm: float, sensor_mm: float) -> None:
