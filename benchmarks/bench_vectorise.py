@@ -11,7 +11,9 @@ pen width; F@1px and Chamfer are means per drawing; strokes ratio is emitted / d
 * DHI i = 0: the same, naive inference (Eq. 3.6), to show what the feedback loop adds.
 * OpenCV Guo-Hall thinning + sknw; skimage skeletonize(method="lee") + sknw;
   autotrace in centreline mode; potrace (outlines: the strawman).
-Then naive all-pairs vs pruned candidates on tiled drawings of ~50, 200 and 500 vertices.
+Then where the key vertices are missed: recall on the true key vertices that the raster
+shows and on those it hides (strokes overlapping there; daemon/vector/metrics.py), and then
+naive all-pairs vs pruned candidates on tiled drawings of ~50, 200 and 500 vertices.
 
     python benchmarks/bench_vectorise.py [--per-source 3] [--out docs/vectorise_bench.md]
 """
@@ -38,7 +40,14 @@ from daemon.vector.graph import (  # noqa: E402
     vectorise,
     vectorise_masks,
 )
-from daemon.vector.metrics import Drawing, dhi_drawing, evaluate, gt_drawing, pooled  # noqa: E402
+from daemon.vector.metrics import (  # noqa: E402
+    Drawing,
+    dhi_drawing,
+    evaluate,
+    gt_drawing,
+    hidden_key_vertices,
+    pooled,
+)
 
 KEYS = ("junction_f1", "vertex_f1", "edge_f1", "fscore", "chamfer", "strokes_ratio")
 HEAD = ("junction F1", "vertex F1", "edge F1", "F@1px", "Chamfer px", "strokes ratio")
@@ -236,13 +245,14 @@ def quality_table(
 
     for pen, s in tqdm(samples, unit="drawing", file=sys.stderr):
         gt = gt_drawing(s)
+        hidden = hidden_key_vertices(gt, binarise(s.image), pen)
         for name, fn in ms.items():
             if fn is None:
                 continue
             t0 = time.perf_counter()
             pred = fn(s)
             times.setdefault((name, pen), []).append(time.perf_counter() - t0)
-            scores.setdefault((name, pen), []).append(evaluate(pred, gt))
+            scores.setdefault((name, pen), []).append(evaluate(pred, gt, hidden=hidden))
     lines = [
         f"Held-out test split, 512², {per_source} drawings per source ({', '.join(sources)}) "
         f"per pen width ({len(sources) * per_source} per width); segmenter: "
@@ -267,6 +277,32 @@ def quality_table(
                 f"| {pen:g} | {name} | "
                 + " | ".join(f"{v:.3f}" for v in vals)
                 + f" | {ms_med:.0f} |"
+            )
+    return lines + hidden_table(pens, ms, scores)
+
+
+def hidden_table(pens: tuple[float, ...], ms: dict, scores: dict) -> list[str]:
+    """Key-vertex recall on the vertices the raster shows and on those it hides."""
+    lines = [
+        "",
+        "Where key vertices are missed: recall within 3 px on the true key vertices the raster "
+        "shows, and on those it hides (strokes overlap there, so the ink's own degree differs "
+        "from the graph's; daemon/vector/metrics.py `hidden_key_vertices`). A diagnostic "
+        "only: the scores above count every vertex.",
+        "",
+        "| pen | method | visible recall | hidden recall | hidden share of key vertices |",
+        "|---|---|---|---|---|",
+    ]
+    for pen in pens:
+        for name, fn in ms.items():
+            if fn is None or name.startswith(("DHI i=0", "potrace")) or "fp32" in name:
+                continue
+            agg = pooled(scores[(name, pen)])
+            n_vis, n_hid = agg["visible_count"], agg["hidden_count"]
+            share = n_hid / max(1, n_vis + n_hid)
+            lines.append(
+                f"| {pen:g} | {name} | {agg['visible_recall']:.3f} | "
+                f"{agg['hidden_recall']:.3f} | {share:.3f} ({n_hid} of {n_vis + n_hid}) |"
             )
     return lines
 

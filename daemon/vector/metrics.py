@@ -14,6 +14,12 @@
 * Strokes ratio: strokes emitted over strokes drawn.
 * Over a data set (``pooled``), F1 scores come from the summed counts of all drawings and the
   strokes ratio from the summed strokes; the curve scores are averaged per drawing.
+* Hidden vertices (a diagnostic, not a score): a true key vertex is *hidden* when the raster
+  cannot show it, because strokes overlap there. Its visible degree, the number of ink runs
+  a circle around it crosses, disagrees with its graph degree at both a close and a wider
+  radius: a junction where one stroke runs along another (at most 2 runs), or a stroke end
+  that lies on other ink (2 or more). Given the hidden flags, ``evaluate`` also counts the
+  key-vertex recall on the visible and on the hidden vertices apart.
 """
 
 from __future__ import annotations
@@ -111,7 +117,40 @@ def curve_scores(pred: list[np.ndarray], gt: list[np.ndarray], tol: float = 1.0)
     }
 
 
-def evaluate(pred: Drawing, gt: Drawing, radius: float = 3.0) -> dict[str, float]:
+def visible_degree(ink: np.ndarray, point: np.ndarray, radius: float) -> int:
+    """How many separate ink runs a circle of ``radius`` around ``point`` crosses.
+
+    A circle wholly on ink (a blot bigger than the circle) counts as a high degree (99)."""
+    h, w = ink.shape
+    n = max(32, int(4 * np.pi * radius))  # samples about 0.5 px apart
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    xs = np.clip(np.round(point[0] + radius * np.cos(t)).astype(np.int64), 0, w - 1)
+    ys = np.clip(np.round(point[1] + radius * np.sin(t)).astype(np.int64), 0, h - 1)
+    on = ink[ys, xs] > 0
+    if on.all():
+        return 99
+    return int(np.count_nonzero(on & ~np.roll(on, 1)))
+
+
+def hidden_key_vertices(gt: Drawing, ink: np.ndarray, pen: float) -> np.ndarray:
+    """Per key vertex of ``gt`` (in ``collapse`` order): True where the raster hides it."""
+    key, _ = collapse(len(gt.vertices), gt.edges)
+    deg = degrees(len(gt.vertices), gt.edges)
+    out = np.zeros(len(key), bool)
+    for i, k in enumerate(key):
+        p = np.asarray(gt.vertices[k], np.float64)
+        near, far = (visible_degree(ink, p, r) for r in (pen / 2 + 4, pen + 8))
+        if deg[k] >= 3:
+            out[i] = max(near, far) <= 2
+        elif deg[k] == 1:
+            out[i] = min(near, far) >= 2
+    return out
+
+
+def evaluate(
+    pred: Drawing, gt: Drawing, radius: float = 3.0, hidden: np.ndarray | None = None
+) -> dict[str, float]:
+    """Scores of one drawing; ``hidden`` (from ``hidden_key_vertices``) adds the split recall."""
     pv, gv = np.asarray(pred.vertices, np.float64), np.asarray(gt.vertices, np.float64)
     pkey, pchains = collapse(len(pv), pred.edges)
     gkey, gchains = collapse(len(gv), gt.edges)
@@ -145,6 +184,11 @@ def evaluate(pred: Drawing, gt: Drawing, radius: float = 3.0) -> dict[str, float
             "strokes": (pred.strokes, gt.strokes),
         },
     }
+    if hidden is not None:
+        found = np.zeros(len(gkey), bool)
+        found[[j for _, j in pairs]] = True
+        for name, sel in (("visible", ~hidden), ("hidden", hidden)):
+            out["counts"][name] = (int(np.count_nonzero(found & sel)), int(np.count_nonzero(sel)))
     return out
 
 
@@ -158,6 +202,11 @@ def pooled(scores: list[dict]) -> dict[str, float]:
     out["chamfer"] = float(np.mean([s["chamfer"] for s in scores]))
     emitted, drawn = (sum(s["counts"]["strokes"][k] for s in scores) for k in range(2))
     out["strokes_ratio"] = emitted / max(1, drawn)
+    for name in ("visible", "hidden"):
+        if all(name in s["counts"] for s in scores) and scores:
+            found, total = (sum(s["counts"][name][k] for s in scores) for k in range(2))
+            out[f"{name}_recall"] = found / total if total else float("nan")
+            out[f"{name}_count"] = total
     return out
 
 
