@@ -116,6 +116,19 @@ def cpu_bf16_native() -> bool:
         return False
 
 
+def place(module: Any, where: str, dtype: Any) -> bool:
+    """Move an eval-mode torch module to a device and dtype; True when it runs channels-last.
+
+    Reduced precision on the CPU runs channels-last, the layout oneDNN's bf16 convolutions
+    are fast in; everything else keeps the default layout."""
+    import torch
+
+    channels_last = where == "cpu" and dtype != torch.float32
+    layout = torch.channels_last if channels_last else torch.contiguous_format
+    module.to(device=torch.device(where), dtype=dtype, memory_format=layout).eval()
+    return channels_last
+
+
 def prepare(model: Any) -> Any:
     """Move a model to the current device and dtype, in eval mode."""
     return model.to(device=torch_device(), dtype=dtype()).eval()

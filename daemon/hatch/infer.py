@@ -179,11 +179,9 @@ class HatchModel:
 
     def to_device(self, where: str, dtype: torch.dtype) -> None:
         """Move the eager generator to a device and dtype; its inputs and dropout masks
-        follow, and its outputs come back as fp32 numpy (what the rest of the pipeline uses).
-        Reduced precision on the CPU runs channels-last, where oneDNN's bf16 kernels are fast."""
-        self._channels_last = where == "cpu" and dtype != torch.float32
-        layout = torch.channels_last if self._channels_last else torch.contiguous_format
-        self.gen.to(device=torch.device(where), dtype=dtype, memory_format=layout).eval()
+        follow, and its outputs come back as fp32 numpy (what the rest of the pipeline uses;
+        layout: `device.place`)."""
+        self._channels_last = device.place(self.gen, where, dtype)
         self._where, self._dtype = where, dtype
         if where != "cpu" or dtype != torch.float32:
             self.backend = f"torch-{where}-{device.precision_name(dtype)}"

@@ -56,6 +56,7 @@ class Segmenter:
     _where: str = field(default="cpu", init=False, repr=False)
     _dtype: Any = field(default=None, init=False, repr=False)  # None: fp32
     _cpu_dtype: Any = field(default=None, init=False, repr=False)  # on the CPU; None: fp32
+    _channels_last: bool = field(default=False, init=False, repr=False)  # `device.place`
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     @classmethod
@@ -137,16 +138,13 @@ class Segmenter:
     def to_device(self, where: str, dtype: Any) -> None:
         """Move the eager net to a device and dtype. Anywhere but the CPU in fp32 it runs as
         eager torch (the ONNX session, fp32 on the CPU, is bypassed); its inputs follow and
-        its probabilities come back as fp32 numpy. Reduced precision on the CPU runs
-        channels-last, the layout oneDNN's bf16 convolutions are fast in."""
+        its probabilities come back as fp32 numpy (layout: `device.place`)."""
         import torch
 
         from daemon import device
 
         with self._lock:
-            low_cpu = where == "cpu" and dtype != torch.float32
-            layout = torch.channels_last if low_cpu else torch.contiguous_format
-            self.model.to(device=torch.device(where), dtype=dtype, memory_format=layout).eval()
+            self._channels_last = device.place(self.model, where, dtype)
             self._where, self._dtype = where, dtype
             if where == "cpu" and dtype == torch.float32:
                 self.backend = "onnxruntime" if self.session is not None else "torch"
@@ -185,7 +183,7 @@ class Segmenter:
                 # fp32 as on the CPU, then cast to the net's dtype.
                 x = image_to_tensor(torch.from_numpy(canvases).to(self._where))[:, None]
                 x = x.to(self._dtype or torch.float32)
-                if self._where == "cpu" and x.dtype != torch.float32:
+                if self._channels_last:
                     x = x.contiguous(memory_format=torch.channels_last)
                 logits = self.model(x).float()
             # Softmax in fp32: in fp16 the small classes' probabilities would lose digits.
