@@ -48,16 +48,45 @@ def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
-def shipped_dm() -> tuple[HatchModel, str]:
+def shipped(name: str) -> HatchModel | None:
     from daemon.weights import WeightsError, load_state
 
     try:
-        state, card = load_state("hatch_dm")
-        return HatchModel.from_state(state, card), "shipped hatch_dm"
+        state, card = load_state(name)
     except WeightsError:
-        cfg = HatchNetConfig(variant="dm", ngf=16, depth=7)
-        card = {"net": cfg.as_dict(), "input_size": 256}
-        return HatchModel(build_generator(cfg), cfg, card), "DM architecture, random init"
+        return None
+    return HatchModel.from_state(state, card)
+
+
+def shipped_dm() -> tuple[HatchModel, str]:
+    dm = shipped("hatch_dm")
+    if dm is not None:
+        return dm, "shipped hatch_dm"
+    cfg = HatchNetConfig(variant="dm", ngf=16, depth=7)
+    card = {"net": cfg.as_dict(), "input_size": 256}
+    return HatchModel(build_generator(cfg), cfg, card), "DM architecture, random init"
+
+
+def backends(model: HatchModel, threads: int) -> dict[str, HatchModel]:
+    """The same weights as eager fp32, bf16 channels-last and (when installed) ONNX Runtime."""
+    out = {"eager": model}
+    bf16 = HatchModel(copy.deepcopy(model.gen), model.cfg, model.card)
+    bf16.use_cpu_bf16()
+    out["bf16"] = bf16
+    try:
+        import onnx  # noqa: F401
+        import onnxruntime  # noqa: F401
+    except ImportError as exc:
+        print(f"(ONNX Runtime or onnx not installed: {exc}; eager and bf16 only)")
+        return out
+    from daemon.hatch.infer import export_onnx
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_onnx(model.gen, Path(tmp) / "net.onnx")
+        ort = HatchModel(model.gen, model.cfg, model.card)
+        ort.use_onnx(str(path), threads=threads)  # the session holds the graph: tmp may go
+    out["ONNX Runtime"] = ort
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,29 +114,25 @@ def main(argv: list[str] | None = None) -> int:
         (f"DM ngf{dm.cfg.ngf} ({count_parameters(dm.gen) / 1e6:.1f}M), eager", "256²", dm_ms)
     )
 
-    dm_bf16 = HatchModel(copy.deepcopy(dm.gen), dm.cfg, dm.card)
-    dm_bf16.use_cpu_bf16()
+    dm_b = backends(dm, args.threads)
+    dm_bf16, dm_ort = dm_b["bf16"], dm_b.get("ONNX Runtime")
     bf16_ms = median_ms(lambda: dm_bf16.run(x, x, t, None), args.repeats)
     native = "native" if device.cpu_bf16_native() else "emulated: no AMX / AVX-512 BF16"
     rows.append((f"DM, torch bf16 channels-last ({native})", "256²", bf16_ms))
-
     ort_ms = None
-    try:
-        import onnxruntime  # noqa: F401
+    if dm_ort is not None:
+        ort_ms = median_ms(lambda: dm_ort.run(x, x, t, None), args.repeats)
+        rows.append(("DM, ONNX Runtime", "256²", ort_ms))
+    e2e = end_to_end(list(dm_b.items()), args.repeats)
 
-        from daemon.hatch.infer import export_onnx
-
-        with tempfile.TemporaryDirectory() as tmp:
-            path = export_onnx(dm.gen, Path(tmp) / "dm.onnx")
-            dm_ort = HatchModel(dm.gen, dm.cfg, dm.card)
-            dm_ort.use_onnx(str(path), threads=args.threads)
-            ort_ms = median_ms(lambda: dm_ort.run(x, x, t, None), args.repeats)
-            rows.append(("DM, ONNX Runtime", "256²", ort_ms))
-            e2e_models = [("eager", dm), ("ONNX Runtime", dm_ort), ("bf16", dm_bf16)]
-            e2e = end_to_end(e2e_models, args.repeats)
-    except ImportError as exc:
-        print(f"(ONNX Runtime or onnx not installed: {exc}; eager only)")
-        e2e = end_to_end([("eager", dm), ("bf16", dm_bf16)], args.repeats)
+    # SP: two U-Nets (masks, then sketch), so it costs about twice DM; shipped when trained.
+    sp = shipped("hatch_sp")
+    sp_rows: list[tuple[str, float]] = []
+    if sp is not None:
+        for backend, model in backends(sp, args.threads).items():
+            ms = median_ms(lambda model=model: model.run(x, x, t, None), args.repeats)
+            sp_rows.append((backend, ms))
+            rows.append((f"SP ({count_parameters(sp.gen) / 1e6:.1f}M), {backend}", "256²", ms))
 
     print(f"hatching benchmark: {args.threads} torch/ORT threads, DM = {dm_what}\n")
     print(f"| {'network':<44} | size | median ms | vs pix2pix |")
@@ -117,6 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     if ort_ms is not None:
         print(f"\nONNX Runtime vs eager torch for DM: {dm_ms / ort_ms:.2f}x faster")
         print(f"torch bf16 vs ONNX Runtime (fp32) for DM: {ort_ms / bf16_ms:.2f}x faster")
+    if sp_rows:
+        best_sp = min(sp_rows, key=lambda r: r[1])
+        best_dm = min(bf16_ms, ort_ms if ort_ms is not None else dm_ms)
+        print(
+            f"SP at its fastest ({best_sp[0]}, {best_sp[1]:.1f} ms) vs DM at its fastest "
+            f"({best_dm:.1f} ms): {best_sp[1] / best_dm:.2f}x the time"
+        )
     print("\nend to end (`hatch` pipeline: framing, gnomon, texture, network, map back):")
     print(f"| {'canvas':<10} | {'backend':<13} | median ms |")
     print(f"|{'-' * 12}|{'-' * 15}|-----------|")
