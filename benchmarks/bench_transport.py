@@ -5,7 +5,10 @@ Both servers run as separate processes in the same run, over tcp loopback:
 - DHI: the real daemon (`dhi serve`), whose `echo` operation parses and validates the
   request and returns the image it was sent (from the received memory, without copies).
 The worker-pool hop that every real operation adds is measured apart: `sleep 0` against `ping`.
-Also `ping` requests per second from 1, 4 and 16 concurrent clients.
+Also `ping` requests per second from 1, 4 and 16 concurrent clients, and the socket loop's
+responsiveness while another client uploads compressed 4096x4096 RGBA canvases: ping round
+trips idle and during the uploads, beside the time one upload takes to decode (what the loop
+would stall for, per upload, if it decoded them itself).
 """
 
 from __future__ import annotations
@@ -112,11 +115,82 @@ def main(n: int = 40) -> None:
             for t in threads:
                 t.join()
             print(f"{k:<10}{sum(counts) / (time.perf_counter() - t0):>12.0f}")
+        loop_during_uploads(daemon.endpoint, client)
         client.close()
         raw.close(linger=0)
     finally:
         raw_proc.kill()
         stop_daemon(daemon)
+
+
+UPLOADER = """
+import sys, time
+import numpy as np
+from daemon.client import Client
+canvas = np.load(sys.argv[2])
+end = time.monotonic() + float(sys.argv[3])
+n = 0
+with Client(sys.argv[1], compress="zlib") as up:
+    while time.monotonic() < end:  # `sleep 0` is a queued op: its buffers decode first
+        up.call("sleep", {"seconds": 0}, [("canvas", canvas)])
+        n += 1
+print(n)
+"""
+
+
+def loop_during_uploads(endpoint: str, client: Client, seconds: float = 8.0) -> None:
+    """Ping round trips idle, then while another process streams compressed uploads."""
+    import cv2
+
+    from daemon.protocol import compress_frame, decompress_frame
+
+    canvas = np.full((4096, 4096, 4), 255, np.uint8)
+    rng = np.random.default_rng(1)
+    for _ in range(300):  # a dense line drawing: compresses about 10:1
+        pts = rng.integers(0, 4096, (6, 2)).astype(np.int32)
+        cv2.polylines(canvas, [pts], False, (0, 0, 0, 255), 3, cv2.LINE_AA)
+    stream = compress_frame("zlib", canvas)
+    assert stream is not None
+    decode_ms = median_ms(lambda: decompress_frame("zlib", stream, canvas.nbytes, "canvas"), 5)
+
+    def pings(duration: float) -> list[float]:
+        out, end = [], time.perf_counter() + duration
+        while time.perf_counter() < end:
+            t0 = time.perf_counter()
+            client.call("ping")
+            out.append(1e3 * (time.perf_counter() - t0))
+            time.sleep(0.002)
+        return out
+
+    idle = pings(seconds / 2)
+    with tempfile.TemporaryDirectory() as tmp:
+        np.save(Path(tmp) / "canvas.npy", canvas)
+        up = subprocess.Popen(
+            [sys.executable, "-c", UPLOADER, endpoint, str(Path(tmp) / "canvas.npy"), str(seconds)],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        time.sleep(1.0)  # its start-up and first upload
+        busy = pings(seconds - 1.5)
+        uploads = up.communicate(timeout=120)[0].strip()
+
+    def q(v: list[float], f: float) -> float:
+        return float(np.quantile(v, f))
+
+    print(
+        f"\nsocket loop while another process uploads compressed 4096x4096 RGBA canvases "
+        f"({len(stream) / 1e6:.1f} MB zlib each; {uploads} uploads in {seconds:.0f} s)"
+    )
+    print(f"one upload decodes in {decode_ms:.1f} ms (in this process, median of 5)")
+    # A stalled loop answers one ping late, not many: percentiles hide it, so also show the
+    # share of the window spent waiting on pings slower than 10x the idle median.
+    slow = 10 * q(idle, 0.5)
+    print(f"{'ping round trip':<16}{'p50 ms':>8}{'mean ms':>9}{'max ms':>9}{'time stalled':>14}")
+    for name, v in (("idle", idle), ("during uploads", busy)):
+        stalled = sum(x for x in v if x > slow) / (sum(v) + 2.0 * len(v))  # + the 2 ms gaps
+        print(f"{name:<16}{q(v, 0.5):>8.2f}{np.mean(v):>9.2f}{max(v):>9.1f}{stalled:>13.0%}")
+    print(f"worst ping during uploads / one decode: {max(busy) / decode_ms:.2f}")
 
 
 if __name__ == "__main__":

@@ -226,12 +226,34 @@ class BufferSpec:
 
 
 @dataclass
+class Encoded:
+    """A compressed buffer of a parsed request, checked but not yet decoded."""
+
+    index: int  # its place in the header's "buffers"
+    spec: BufferSpec
+    frame: Any
+
+
+@dataclass
 class Request:
     id: str
     op: str
     args: dict[str, Any]
     buffers: dict[str, np.ndarray] = field(default_factory=dict)
     accept: tuple[str, ...] = ()  # codecs the client decodes, in its order of preference
+    # Compressed buffers left for `decode` (parse_request(..., decode=False)): decompressing
+    # a large canvas takes tens of milliseconds, which the daemon spends off its socket loop.
+    encoded: list[Encoded] = field(default_factory=list)
+    names: tuple[str, ...] = ()  # every buffer's name, in the header's order
+
+    def decode(self) -> None:
+        """Decompress the `encoded` buffers into `buffers`, in declared order (BadRequest)."""
+        if not self.encoded:
+            return
+        done = {e.spec.name: _to_array(e.index, e.spec, e.frame, self.id) for e in self.encoded}
+        merged = {**self.buffers, **done}
+        self.buffers = {n: merged[n] for n in self.names}
+        self.encoded = []
 
 
 def _reject_constant(name: str) -> float:
@@ -306,10 +328,12 @@ def _parse_accept(value: Any, rid: str) -> tuple[str, ...]:
     return tuple(value[:16])  # names we do not know are skipped, not refused
 
 
-def parse_request(frames: list[Any], limits: Limits) -> Request:
+def parse_request(frames: list[Any], limits: Limits, decode: bool = True) -> Request:
     """Validate a request's frames (bytes or memoryviews) and return it, or raise ProtocolError.
 
-    Buffers are zero-copy, read-only views of the received frames."""
+    Buffers are zero-copy, read-only views of the received frames. With ``decode=False``,
+    compressed buffers are checked (declared size, limits) but left in ``Request.encoded``
+    for ``Request.decode``, which raises the same errors a full parse would."""
     if not frames:
         raise BadRequest("empty message: frame 0 must be a JSON header")
     frame0 = bytes(frames[0])
@@ -364,23 +388,31 @@ def parse_request(frames: list[Any], limits: Limits) -> Request:
             f"{len(specs)} buffers declared but {len(data)} data frames follow frame 0", rid
         )
     accept = _parse_accept(header["accept"], rid) if "accept" in header else ()
-    buffers: dict[str, np.ndarray] = {}
+    req = Request(id=rid, op=op, args=args, accept=accept, names=tuple(names))
     for i, (spec, raw) in enumerate(zip(specs, data, strict=True)):
-        if spec.codec is not None:
-            where = f"buffers[{i}] ({spec.name!r}, {spec.codec})"
-            raw = decompress_frame(spec.codec, raw, spec.nbytes, where, rid)
-            raw.flags.writeable = False  # like a received frame: handlers must not write
-        elif memoryview(raw).nbytes != spec.nbytes:
-            raise BadRequest(
-                f"buffers[{i}] ({spec.name!r}) declares shape {list(spec.shape)} {spec.dtype} "
-                f"= {spec.nbytes} bytes, but its frame holds {memoryview(raw).nbytes} bytes",
-                rid,
-            )
-        arr = np.frombuffer(raw, dtype=DTYPES[spec.dtype]).reshape(spec.shape)
-        if spec.dtype == "float32" and not np.isfinite(arr).all():
-            raise BadRequest(f"buffers[{i}] ({spec.name!r}) holds NaN or infinite values", rid)
-        buffers[spec.name] = arr
-    return Request(id=rid, op=op, args=args, buffers=buffers, accept=accept)
+        if spec.codec is not None and not decode:
+            req.encoded.append(Encoded(i, spec, raw))
+        else:
+            req.buffers[spec.name] = _to_array(i, spec, raw, rid)
+    return req
+
+
+def _to_array(i: int, spec: BufferSpec, raw: Any, rid: str) -> np.ndarray:
+    """Buffer `i` of a request as a read-only array (decompressed first if it has a codec)."""
+    if spec.codec is not None:
+        where = f"buffers[{i}] ({spec.name!r}, {spec.codec})"
+        raw = decompress_frame(spec.codec, raw, spec.nbytes, where, rid)
+        raw.flags.writeable = False  # like a received frame: handlers must not write
+    elif memoryview(raw).nbytes != spec.nbytes:
+        raise BadRequest(
+            f"buffers[{i}] ({spec.name!r}) declares shape {list(spec.shape)} {spec.dtype} "
+            f"= {spec.nbytes} bytes, but its frame holds {memoryview(raw).nbytes} bytes",
+            rid,
+        )
+    arr = np.frombuffer(raw, dtype=DTYPES[spec.dtype]).reshape(spec.shape)
+    if spec.dtype == "float32" and not np.isfinite(arr).all():
+        raise BadRequest(f"buffers[{i}] ({spec.name!r}) holds NaN or infinite values", rid)
+    return arr
 
 
 def encode_buffers(

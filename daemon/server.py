@@ -31,6 +31,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +47,7 @@ from daemon.protocol import (
     PROTOCOL,
     Limits,
     ProtocolError,
+    Request,
     build_error,
     build_progress,
     compress_reply,
@@ -60,6 +63,7 @@ log = logging.getLogger("dhi.server")
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 REPLY_ENDPOINT = "inproc://dhi-replies"
+MAX_DECODING = 4  # compressed uploads being decoded at once (each up to max_message_bytes)
 
 
 def default_endpoint() -> str:
@@ -77,6 +81,15 @@ class StudioOptions:
     max_wait_ms: float = 5.0
     worker_memory_mb: int = 4096
     log_level: str = "info"
+
+
+@dataclass
+class Upload:
+    """A compressed request being decoded off the loop, before admission."""
+
+    op: str
+    since: float  # time.monotonic()
+    cancelled: threading.Event
 
 
 def busy_error(rid: str | None, message: str, retry_after: float) -> list[bytes]:
@@ -109,6 +122,11 @@ class Server:
         self._closing = threading.Event()
         self._local = threading.local()
         self._outbox: queue.SimpleQueue[list[Any]] = queue.SimpleQueue()
+        # Compressed uploads are decoded on a helper thread, then admitted on the loop: the
+        # loop runs `_soon`'s callables when woken. `_decoding` holds their cancel flags.
+        self._soon: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._decoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dhi-decode")
+        self._decoding: dict[tuple[bytes, str], Upload] = {}
         self.router: zmq.Socket | None = None
         self.bound_endpoint: str | None = None
         self._peers = PeerTable()  # connection fd -> client identity
@@ -251,6 +269,10 @@ class Server:
     def _shutdown(self) -> None:
         log.info("shutting down", extra={"jobs": len(self._jobs)})
         self._closing.set()
+        self._decoder.shutdown(wait=True, cancel_futures=True)
+        for identity, rid in list(self._decoding):
+            self._send(identity, build_error(rid, "cancelled", "the daemon is shutting down"))
+        self._decoding.clear()
         for task in self._threadq.close() + self._procq.close():
             self._finish(task, build_error(task.job.id, "cancelled", "the daemon is shutting down"))
         with self._lock:
@@ -274,11 +296,17 @@ class Server:
 
     def _drain_replies(self) -> None:
         assert self.router is not None
-        while True:  # empty the wake-up messages, then the outbox
+        while True:  # empty the wake-up messages, then run what was handed back, then the outbox
             try:
                 self.replies.recv(zmq.NOBLOCK)
             except zmq.Again:
                 break
+        while True:
+            try:
+                callback = self._soon.get_nowait()
+            except queue.Empty:
+                break
+            callback()
         while True:
             try:
                 frames = self._outbox.get_nowait()
@@ -341,6 +369,11 @@ class Server:
                     self._forget(identity)
 
     def _forget(self, identity: bytes) -> None:
+        uploads = [k for k in self._decoding if k[0] == identity]
+        for key in uploads:
+            self._decoding.pop(key).cancelled.set()  # nobody would hear its answer
+        if uploads:
+            log.info("client gone, uploads dropped", extra={"jobs": [rid for _, rid in uploads]})
         self._client_gone(identity)
         self._owners.pop(identity, None)
 
@@ -353,7 +386,7 @@ class Server:
 
     def _handle(self, identity: bytes, body: list[Any]) -> None:
         try:
-            req = parse_request(body, self.limits)
+            req = parse_request(body, self.limits, decode=False)
         except ProtocolError as err:
             rid = err.request_id
             if rid is None and body:
@@ -369,15 +402,82 @@ class Server:
                 build_error(req.id, "unknown_op", f'unknown operation "{req.op}"; known: {known}'),
             )
             return
+        if req.encoded and not operation.inline:
+            self._decode_later(identity, req, operation)
+            return
+        try:
+            req.decode()  # inline ops are small; they are answered at once
+        except ProtocolError as err:
+            self._send(identity, build_error(req.id, err.code, err.message))
+            return
+        self._admit(identity, req, operation)
+
+    def _duplicate(self, identity: bytes, rid: str) -> bool:
+        """True (and answered) when this client already has a job of that id in flight."""
+        key = (identity, rid)
+        if key not in self._jobs and key not in self._decoding:
+            return False
+        busy = f'a job with id "{rid}" is already running for this client; use a new id'
+        self._send(identity, build_error(rid, "bad_request", busy))
+        return True
+
+    def _decode_later(self, identity: bytes, req: Request, operation: ops.Operation) -> None:
+        """Decompress a request's buffers on the decode thread, then admit it on the loop."""
+        if self._duplicate(identity, req.id):
+            return
+        if len(self._decoding) >= MAX_DECODING:
+            self.metrics.busy("decoding")
+            why = f"{MAX_DECODING} compressed uploads are being decoded; send again shortly"
+            self._send(identity, busy_error(req.id, why, 0.5))
+            return
+        cancelled = threading.Event()
+        self._decoding[(identity, req.id)] = Upload(req.op, time.monotonic(), cancelled)
+
+        def work() -> None:
+            error: ProtocolError | None = None
+            try:
+                if not cancelled.is_set():
+                    req.decode()
+            except ProtocolError as exc:
+                error = exc
+            except Exception:  # noqa: BLE001 - a bug here must still answer the client
+                log.exception("decoding failed", extra={"id": req.id})
+                error = ProtocolError("internal", "decoding the buffers failed", req.id)
+            self._call_soon(lambda: self._decoded(identity, req, operation, error))
+
+        self._decoder.submit(work)
+
+    def _decoded(
+        self,
+        identity: bytes,
+        req: Request,
+        operation: ops.Operation,
+        error: ProtocolError | None,
+    ) -> None:
+        upload = self._decoding.pop((identity, req.id), None)
+        if upload is None:  # its client has gone meanwhile
+            return
+        if upload.cancelled.is_set():
+            self._send(identity, build_error(req.id, "cancelled", "cancelled by request"))
+        elif error is not None:
+            log.info("rejected", extra={"id": req.id, "code": error.code, "why": error.message})
+            self._send(identity, build_error(req.id, error.code, error.message))
+        else:
+            self._admit(identity, req, operation)
+
+    def _call_soon(self, callback: Callable[[], None]) -> None:
+        """Run `callback` on the socket loop (from any thread)."""
+        self._soon.put(callback)
+        self._wake()
+
+    def _admit(self, identity: bytes, req: Request, operation: ops.Operation) -> None:
         job = ops.Job(req.id, req.op, req.args, req.buffers, client=identity, context=self)
         codec = pick_codec(req.accept)
         if operation.inline:
             self._send(identity, compress_reply(run_one(operation, job), codec))
             return
         key = (identity, req.id)
-        if key in self._jobs:
-            busy = f'a job with id "{req.id}" is already running for this client; use a new id'
-            self._send(identity, build_error(req.id, "bad_request", busy))
+        if self._duplicate(identity, req.id):
             return
         batch_key = None
         if operation.batch is not None and self.max_batch > 1:
@@ -409,6 +509,10 @@ class Server:
 
     def _push(self, identity: bytes, frames: list[Any]) -> None:
         self._outbox.put([identity, *frames])
+        self._wake()
+
+    def _wake(self) -> None:
+        """Wake the socket loop (it owns the ROUTER, so only it may send)."""
         sock = getattr(self._local, "push", None)
         if sock is None:
             sock = self.ctx.socket(zmq.PUSH)
@@ -564,24 +668,22 @@ class Server:
                 matches = [t for (_, rid), t in self._jobs.items() if rid == target]
                 task = matches[0] if len(matches) == 1 else None
         if task is None:
-            return False
+            return self._cancel_decoding(identity, target)
         task.job.cancel("cancelled by request")
         for queued in self._dequeue(lambda t: t is task):  # never started: answer it now
             self._finish(queued, build_error(queued.job.id, "cancelled", "cancelled by request"))
         return True
 
-    def jobs(self) -> list[dict[str, Any]]:
-        now = time.monotonic()
-        with self._lock:
-            return [
-                {
-                    "id": rid,
-                    "op": t.job.op,
-                    "seconds": round(now - t.submitted, 3),
-                    "state": "running" if t.started else "queued",
-                }
-                for (_, rid), t in self._jobs.items()
-            ]
+    def _cancel_decoding(self, identity: bytes, target: str) -> bool:
+        """Cancel an upload still being decoded; it is answered `cancelled` when decoded."""
+        upload = self._decoding.get((identity, target))
+        if upload is None:
+            matches = [u for (_, rid), u in self._decoding.items() if rid == target]
+            upload = matches[0] if len(matches) == 1 else None
+        if upload is None:
+            return False
+        upload.cancelled.set()
+        return True
 
     def describe(self) -> dict[str, Any]:
         from daemon import onnx_cache, weights
@@ -597,7 +699,7 @@ class Server:
             ],
             "models": [m.as_json() for m in weights.statuses()],
             "limits": self.limits.as_dict(),
-            "jobs_in_flight": len(self._jobs),
+            "jobs_in_flight": len(self._jobs) + len(self._decoding),
             "device": device.current(),
             "backends": onnx_cache.describe_backends(),
             "curve": self.authenticator is not None,
@@ -608,6 +710,7 @@ class Server:
         with self._lock:
             running = sum(1 for t in self._jobs.values() if t.started is not None)
             in_flight = len(self._jobs)
+        decoding = len(self._decoding)
         workers = [w.describe() for w in self._workers]
         out: dict[str, Any] = {
             "version": __version__,
@@ -622,8 +725,9 @@ class Server:
                 q.name: {"depth": q.depth(), "by_client": _top(q.depths())}
                 for q in (self._threadq, self._procq)
             },
-            "jobs_in_flight": in_flight,
+            "jobs_in_flight": in_flight + decoding,
             "running": running,
+            "decoding": decoding,
             "admission": self.scheduler.totals(),
             "limits": {
                 "max_jobs_per_client": self.limits.max_jobs_per_client,

@@ -5,6 +5,7 @@ unknown codecs), CURVE with compression, and the GIMP plug-in's client against t
 from __future__ import annotations
 
 import json
+import time
 import zlib
 
 import numpy as np
@@ -53,8 +54,8 @@ def noise(h: int = 256, w: int = 256) -> np.ndarray:
     return np.random.default_rng(7).integers(0, 256, (h, w, 4), dtype=np.uint8)
 
 
-def header(spec: dict, rid: str = "t", **extra) -> bytes:
-    return json.dumps({"dhi": 1, "id": rid, "op": "echo", "buffers": [spec], **extra}).encode()
+def header(spec: dict, rid: str = "t", op: str = "echo", **extra) -> bytes:
+    return json.dumps({"dhi": 1, "id": rid, "op": op, "buffers": [spec], **extra}).encode()
 
 
 def spec(shape=(8, 8, 4), codec="zstd") -> dict:
@@ -177,6 +178,28 @@ def test_parse_request_rejections():
         parse_request([header(spec(), accept="zstd"), b"x"], limits)
 
 
+def test_deferred_decoding_gives_the_same_request():
+    """parse_request(decode=False) checks everything but the streams; decode() then yields
+    the buffers a full parse gives, in the declared order, or the same error."""
+    img, grey = line_drawing(), line_drawing()[:, :, :1].copy()
+    bufs = [("a", grey), ("image", img), ("z", grey)]
+    frames = build_request("r", "echo", {}, bufs, "zstd")
+    frames[3] = grey.tobytes()  # mix one raw buffer in between compressed ones
+    head = json.loads(frames[0])
+    head["buffers"][2].pop("codec")
+    frames[0] = json.dumps(head).encode()
+    full = parse_request(frames, Limits())
+    lazy = parse_request(frames, Limits(), decode=False)
+    assert [e.spec.name for e in lazy.encoded] == ["a", "image"] and list(lazy.buffers) == ["z"]
+    lazy.decode()
+    assert not lazy.encoded and list(lazy.buffers) == list(full.buffers) == ["a", "image", "z"]
+    for name, arr in full.buffers.items():
+        assert np.array_equal(lazy.buffers[name], arr) and not lazy.buffers[name].flags.writeable
+    bad = parse_request([header(spec((32, 32, 4))), corrupted("zstd")], Limits(), decode=False)
+    with pytest.raises(BadRequest, match="Data corruption detected"):
+        bad.decode()
+
+
 def test_client_compress_setting(monkeypatch, tmp_path):
     assert codec_for("auto", "tcp://127.0.0.1:5555") is None
     assert codec_for("auto", "tcp://[::1]:5555") is None
@@ -280,7 +303,11 @@ def test_accept_on_a_queued_op(served, raw_socket):
     assert np.array_equal(hint, plain)
 
 
-def test_bad_streams_get_specific_errors_and_the_daemon_keeps_serving(served, raw_socket, bombs):
+# echo is inline (decoded on the socket loop); sleep is queued (decoded off the loop first).
+@pytest.mark.parametrize("op", ["echo", "sleep"])
+def test_bad_streams_get_specific_errors_and_the_daemon_keeps_serving(
+    served, raw_socket, bombs, op
+):
     before = rss_mb(served.proc.pid)
     cases = [
         (spec(codec="zstd"), bombs["zstd"], "bad_request", "decodes to more than that"),
@@ -312,7 +339,8 @@ def test_bad_streams_get_specific_errors_and_the_daemon_keeps_serving(served, ra
         (spec(codec="lz4"), b"x", "bad_request", "known: zstd, zlib"),
     ]
     for i, (s, data, code, needle) in enumerate(cases):
-        head, _ = exchange(raw_socket, [header(s, f"b{i}"), data])
+        extra = {"args": {"seconds": 0}} if op == "sleep" else {}
+        head, _ = exchange(raw_socket, [header(s, f"b{i}", op, **extra), data])
         assert head["event"] == "error" and head["id"] == f"b{i}", head
         assert head["error"]["code"] == code, (needle, head)
         assert needle in head["error"]["message"] and "image" in head["error"]["message"]
@@ -320,6 +348,54 @@ def test_bad_streams_get_specific_errors_and_the_daemon_keeps_serving(served, ra
         assert head["event"] == "result"
     assert served.alive()
     assert rss_mb(served.proc.pid) - before < 100  # a 1 GiB bomb was never inflated
+
+
+def big_upload(rid: str, seconds: float, codec: str = "zlib") -> list:
+    """A queued `sleep` carrying a 2048x2048 RGBA line drawing, compressed."""
+    img = line_drawing(2048, 2048)
+    return build_request(rid, "sleep", {"seconds": seconds}, [("image", img)], codec)
+
+
+def test_compressed_uploads_to_queued_ops_run_and_are_decoded(served, raw_socket):
+    head, _ = exchange(raw_socket, big_upload("up1", 0.0))
+    assert head["event"] == "result" and head["result"] == {"slept": 0.0}, head
+    # The same id again, at once, while the first is done: a fresh job, not a duplicate.
+    head, _ = exchange(raw_socket, big_upload("up1", 0.0, "zstd"))
+    assert head["event"] == "result", head
+
+
+def test_a_cancel_reaches_a_compressed_upload_wherever_it_is(served, raw_socket):
+    """Sent back to back, the cancel finds the job while it decodes or once it is queued or
+    running: either way it ends `cancelled`, and nothing is left in flight."""
+    raw_socket.send_multipart(big_upload("up2", 30.0))
+    raw_socket.send_multipart(build_request("c2", "cancel", {"target": "up2"}))
+    seen = {}
+    while len(seen) < 2:
+        head = json.loads(raw_socket.recv_multipart()[0])
+        if head["event"] != "progress":
+            seen[head["id"]] = head
+    assert seen["c2"]["event"] == "result" and seen["c2"]["result"] == {"cancelled": "up2"}
+    assert seen["up2"]["event"] == "error" and seen["up2"]["error"]["code"] == "cancelled"
+    with Client(served.endpoint) as c:
+        assert c.call("stats").result["decoding"] == 0
+
+
+def test_an_upload_whose_client_leaves_is_never_run(served):
+    """A client that sends a big compressed job and vanishes: the job is dropped (while
+    decoding) or cancelled (once admitted); the daemon ends with nothing in flight."""
+    sock = zmq.Context.instance().socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 2000)  # let the frames leave before the close
+    sock.connect(served.endpoint)
+    sock.send_multipart(big_upload("doomed-upload", 30.0))
+    sock.close()
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and "doomed-upload" not in served.log():
+        time.sleep(0.05)
+    assert "client gone" in served.log() and "doomed-upload" in served.log()
+    with Client(served.endpoint) as c:
+        while time.monotonic() < deadline and c.call("info").result["jobs_in_flight"]:
+            time.sleep(0.05)
+        assert c.call("info").result["jobs_in_flight"] == 0
 
 
 def test_curve_daemon_with_compression(tmp_path):
