@@ -64,6 +64,7 @@ log = logging.getLogger("dhi.server")
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 REPLY_ENDPOINT = "inproc://dhi-replies"
 MAX_DECODING = 4  # compressed uploads being decoded at once (each up to max_message_bytes)
+MAX_DECODING_PER_CLIENT = 2
 
 
 def default_endpoint() -> str:
@@ -88,6 +89,7 @@ class Upload:
     """A compressed request being decoded off the loop, before admission."""
 
     op: str
+    owner: str  # the fairness key (daemon.scheduler): one client may not take every slot
     since: float  # time.monotonic()
     cancelled: threading.Event
 
@@ -425,13 +427,20 @@ class Server:
         """Decompress a request's buffers on the decode thread, then admit it on the loop."""
         if self._duplicate(identity, req.id):
             return
-        if len(self._decoding) >= MAX_DECODING:
+        owner = self._owners.get(identity, identity.hex())
+        mine = sum(1 for u in self._decoding.values() if u.owner == owner)
+        if len(self._decoding) >= MAX_DECODING or mine >= MAX_DECODING_PER_CLIENT:
             self.metrics.busy("decoding")
-            why = f"{MAX_DECODING} compressed uploads are being decoded; send again shortly"
-            self._send(identity, busy_error(req.id, why, 0.5))
+            why = (
+                f"{mine} of this client's compressed uploads are being decoded (limit "
+                f"{MAX_DECODING_PER_CLIENT})"
+                if mine >= MAX_DECODING_PER_CLIENT
+                else f"{MAX_DECODING} compressed uploads are being decoded"
+            )
+            self._send(identity, busy_error(req.id, why + "; send again shortly", 0.5))
             return
         cancelled = threading.Event()
-        self._decoding[(identity, req.id)] = Upload(req.op, time.monotonic(), cancelled)
+        self._decoding[(identity, req.id)] = Upload(req.op, owner, time.monotonic(), cancelled)
 
         def work() -> None:
             error: ProtocolError | None = None
