@@ -47,6 +47,54 @@ def _split_island(island: np.ndarray, core_fraction: float) -> np.ndarray | None
     return np.where(island, cores[ri, ci], 0).astype(np.int32)
 
 
+def _split_at_peaks(
+    prob: np.ndarray, island: np.ndarray, min_distance: float, min_peak: float
+) -> np.ndarray | None:
+    """Sub-labels (1..k) of an island around its confident probability peaks, or None.
+
+    Three strokes that nearly meet make three junctions a few pixels apart whose discs merge
+    into one round island with no waist; the segmenter still puts a peak at each. Peaks
+    closer than ``min_distance`` count as one, and each pixel joins its nearest peak."""
+    from skimage.feature import peak_local_max
+
+    local = np.where(island, prob, 0.0)
+    if float(local.max()) - float(local[island].min()) < 1e-3:  # flat (a binary mask): none
+        return None
+    peaks = peak_local_max(
+        local,
+        min_distance=max(1, round(min_distance)),
+        threshold_abs=min_peak,
+        exclude_border=False,
+    )
+    if len(peaks) < 2:
+        return None
+    rows, cols = np.nonzero(island)
+    d2 = (rows[:, None] - peaks[None, :, 0]) ** 2 + (cols[:, None] - peaks[None, :, 1]) ** 2
+    sub = np.zeros(island.shape, np.int32)
+    sub[rows, cols] = d2.argmin(axis=1) + 1
+    return sub
+
+
+def _resplit_at_peaks(
+    sub: np.ndarray, prob: np.ndarray, big: float, min_distance: float, min_peak: float
+) -> np.ndarray:
+    """Sub-labels 1..k again, with each part over ``big`` pixels split at its peaks."""
+    out = np.zeros_like(sub)
+    n = 0
+    for j in range(1, int(sub.max()) + 1):
+        part = sub == j
+        if not part.any():
+            continue
+        again = _split_at_peaks(prob, part, min_distance, min_peak) if part.sum() > big else None
+        if again is None:
+            n += 1
+            out[part] = n
+        else:
+            out[part] = again[part] + n
+            n += int(again.max())
+    return out
+
+
 def find_vertices(
     p_vertex: np.ndarray,
     threshold: float = 0.5,
@@ -55,13 +103,16 @@ def find_vertices(
     expected_radius: float | None = None,
     faint_fraction: float = 0.25,
     sure_peak: float = 0.8,
+    peak_split: float = 0.85,
 ) -> Vertices:
     """Vertices of a vertex-probability map (H x W float in [0, 1]).
 
     Islands are the 8-connected components of ``p_vertex > threshold`` with at least
     ``min_area`` pixels; each yields one vertex at its ``p``-weighted centroid, or several when
     it is over 1.5x the area of one vertex's disc (``expected_radius``, else the median
-    island) and has a waist (see the module docstring). With ``expected_radius``, a faint
+    island) and has a waist (see the module docstring). With ``expected_radius``, a part that
+    is still over 1.5 discs is split again at its probability peaks above ``peak_split`` that
+    lie 1.5 radii or more apart (``_split_at_peaks``). With ``expected_radius``, a faint
     island, under ``faint_fraction`` of one disc's area and never above ``sure_peak``, is
     dropped: on held-out drawings such islands are almost all false alarms along thick or
     wobbly strokes, where a real vertex gives a full, confident disc. (A stroke end it may
@@ -95,12 +146,12 @@ def find_vertices(
         island = islands[sl] == k
         sub = _split_island(island, core_fraction) if areas[k] > 1.5 * typical else None
         if sub is None:
-            labels[sl][island] = next_label
-            next_label += 1
-        else:
-            m = int(sub.max())
-            labels[sl][island] = sub[island] + next_label - 1
-            next_label += m
+            sub = island.astype(np.int32)
+        if expected_radius:
+            sub = _resplit_at_peaks(sub, prob[sl], 1.5 * typical, 1.5 * expected_radius, peak_split)
+        m = int(sub.max())
+        labels[sl][island] = sub[island] + next_label - 1
+        next_label += m
     count = next_label - 1
     rows, cols = np.nonzero(labels)
     lab = labels[rows, cols]

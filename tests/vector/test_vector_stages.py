@@ -53,6 +53,33 @@ def test_vector_close_vertices_are_split_not_merged():
     assert np.allclose(v.points[:, 1], 32, atol=0.5)
 
 
+def _bump(shape, cx, cy, r):
+    """A segmenter-like vertex blob: probability 1 at the centre, falling to 0.55 at r."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    d = np.hypot(xx - cx, yy - cy) / r
+    return np.where(d <= 1, 1.0 - 0.45 * d, 0.0).astype(np.float32)
+
+
+def test_vector_three_junctions_in_one_round_island_are_split_at_their_peaks():
+    # Three strokes that nearly meet: junctions about 8 px apart, the net's blobs (radius 5)
+    # wider than the label discs (radius 4), one round island. Its three peaks say where
+    # the junctions are.
+    centres = [(30.0, 27.0), (34.25, 34.4), (25.75, 34.4)]
+    p = np.max([_bump((64, 64), cx, cy, 5) for cx, cy in centres], axis=0)
+    assert len(find_vertices(p, expected_radius=4, peak_split=2.0)) == 1  # no peak split
+    v = find_vertices(p, expected_radius=4)
+    assert len(v) == 3
+    for cx, cy in centres:
+        assert np.min(np.hypot(v.points[:, 0] - cx, v.points[:, 1] - cy)) < 1.0
+    # A binary mask (flat probability) has no peaks: the peak split leaves it alone.
+    flat = (p > 0.5).astype(np.float32)
+    a, b = (
+        find_vertices(flat, expected_radius=4),
+        find_vertices(flat, expected_radius=4, peak_split=2.0),
+    )
+    assert np.array_equal(a.points, b.points)
+
+
 def test_vector_faint_small_islands_are_dropped_but_small_sure_ones_kept():
     # A full, confident disc is a vertex. A small island that never gets confident is the
     # kind of false alarm a net leaves along thick strokes; a small but sure one stays.
