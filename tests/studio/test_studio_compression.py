@@ -388,10 +388,14 @@ def test_an_upload_whose_client_leaves_is_never_run(served):
     sock.connect(served.endpoint)
     sock.send_multipart(big_upload("doomed-upload", 30.0))
     sock.close()
+
+    def gone_logged() -> bool:
+        return any("client gone" in x and "doomed-upload" in x for x in served.log().splitlines())
+
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and "doomed-upload" not in served.log():
+    while time.monotonic() < deadline and not gone_logged():
         time.sleep(0.05)
-    assert "client gone" in served.log() and "doomed-upload" in served.log()
+    assert gone_logged()
     with Client(served.endpoint) as c:
         while time.monotonic() < deadline and c.call("info").result["jobs_in_flight"]:
             time.sleep(0.05)
