@@ -8,6 +8,7 @@ mid-export never leaves a half-written graph that a later start would load.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 from collections.abc import Callable
@@ -73,10 +74,9 @@ def backend_wanted(env: str) -> str:
         return "torch"
     if want == "bf16" or (want == "auto" and device.cpu_bf16_native()):
         return "bf16"
-    try:
-        import onnx  # noqa: F401
-        import onnxruntime  # noqa: F401
-    except ImportError:
+    # Found, not imported: `info` asks this on the socket loop, and importing onnx (protobuf
+    # and all) takes seconds on a busy machine.
+    if importlib.util.find_spec("onnx") is None or importlib.util.find_spec("onnxruntime") is None:
         return "torch"
     return "onnx"
 

@@ -4,7 +4,10 @@ within bf16's precision, the daemon reports the backend, and a bad setting falls
 
 from __future__ import annotations
 
+import importlib.util
 import logging
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +21,8 @@ from daemon.hatch.infer import HatchModel
 from daemon.imageio import load_image, to_gray_on_white
 from daemon.vector.segment import Segmenter
 
-SAMPLES = weights.WEIGHTS_DIR.parents[1] / "samples" / "lines"
+ROOT = weights.WEIGHTS_DIR.parents[1]
+SAMPLES = ROOT / "samples" / "lines"
 needs_seg = pytest.mark.skipif(
     not (weights.WEIGHTS_DIR / "seg.pt").exists(), reason="no seg weights"
 )
@@ -54,6 +58,28 @@ def test_an_unknown_backend_setting_warns_and_means_auto(
     with caplog.at_level(logging.WARNING, logger="dhi.backend"):
         assert onnx_cache.backend_wanted("DHI_TEST_BACKEND") == "onnx"
     assert "DHI_TEST_BACKEND='tpu'" in caplog.text and "auto" in caplog.text
+
+
+def test_the_choice_finds_onnx_runtime_without_importing_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """`info` asks on the socket loop; importing onnx there took seconds on a busy machine
+    (a CI run timed out on the first `info`). Without the package, eager torch."""
+    code = (
+        "import os, sys; os.environ['DHI_X'] = 'onnx'; from daemon import onnx_cache; "
+        "print(onnx_cache.backend_wanted('DHI_X'), 'onnx' in sys.modules, "
+        "'onnxruntime' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True
+    )
+    assert out.stdout.split() == ["onnx", "False", "False"]
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "onnxruntime" else real(n, *a)
+    )
+    monkeypatch.setenv("DHI_TEST_BACKEND", "onnx")
+    assert onnx_cache.backend_wanted("DHI_TEST_BACKEND") == "torch"
 
 
 def test_the_cpu_probe_answers_a_bool() -> None:
