@@ -88,9 +88,7 @@ class StudioOptions:
 class Upload:
     """A compressed request being decoded off the loop, before admission."""
 
-    op: str
     owner: str  # the fairness key (daemon.scheduler): one client may not take every slot
-    since: float  # time.monotonic()
     cancelled: threading.Event
 
 
@@ -440,7 +438,7 @@ class Server:
             self._send(identity, busy_error(req.id, why + "; send again shortly", 0.5))
             return
         cancelled = threading.Event()
-        self._decoding[(identity, req.id)] = Upload(req.op, owner, time.monotonic(), cancelled)
+        self._decoding[(identity, req.id)] = Upload(owner, cancelled)
 
         def work() -> None:
             error: ProtocolError | None = None
