@@ -439,6 +439,7 @@ class Server:
             return
         cancelled = threading.Event()
         self._decoding[(identity, req.id)] = Upload(owner, cancelled)
+        self._send(identity, build_progress(req.id, 0.0, "decoding"))  # the artist sees it
 
         def work() -> None:
             error: ProtocolError | None = None

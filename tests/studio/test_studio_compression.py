@@ -249,7 +249,9 @@ def raw_socket(served):
 
 
 def exchange(sock, frames) -> tuple[dict, list[bytes]]:
-    sock.send_multipart(frames)
+    """Send `frames` (none: only read on) and return the final event, skipping progress."""
+    if frames:
+        sock.send_multipart(frames)
     while True:
         reply = sock.recv_multipart()
         head = json.loads(reply[0])
@@ -357,7 +359,10 @@ def big_upload(rid: str, seconds: float, codec: str = "zlib") -> list:
 
 
 def test_compressed_uploads_to_queued_ops_run_and_are_decoded(served, raw_socket):
-    head, _ = exchange(raw_socket, big_upload("up1", 0.0))
+    raw_socket.send_multipart(big_upload("up1", 0.0))
+    first = json.loads(raw_socket.recv_multipart()[0])
+    assert (first["event"], first["stage"], first["fraction"]) == ("progress", "decoding", 0.0)
+    head, _ = exchange(raw_socket, [])  # the rest of its events
     assert head["event"] == "result" and head["result"] == {"slept": 0.0}, head
     # The same id again, at once, while the first is done: a fresh job, not a duplicate.
     head, _ = exchange(raw_socket, big_upload("up1", 0.0, "zstd"))
