@@ -341,7 +341,7 @@ def plot_curves(metrics: Path, out: Path) -> Path:
     rows = [json.loads(x) for x in metrics.read_text().splitlines() if x.strip()]
     it = [r["iter"] for r in rows]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
-    for key, name in (("gan/l1", "DM (L1 + GAN): L1"), ("l1/l1", "L1-only U-Net: L1")):
+    for key, name in (("gan/l1", "L1 + GAN run: L1"), ("l1/l1", "L1-only U-Net: L1")):
         if key in rows[0]:
             a.plot(it, [r[key] for r in rows], label=name)
     a.set_xlabel("iteration")
