@@ -252,7 +252,7 @@ class Request:
             return
         done = {e.spec.name: _to_array(e.index, e.spec, e.frame, self.id) for e in self.encoded}
         merged = {**self.buffers, **done}
-        self.buffers = {n: merged[n] for n in self.names}
+        self.buffers = {n: merged[n] for n in self.names or merged}
         self.encoded = []
 
 

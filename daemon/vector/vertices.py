@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
+from skimage.feature import peak_local_max
 from skimage.morphology import skeletonize
 
 
@@ -55,8 +56,6 @@ def _split_at_peaks(
     Three strokes that nearly meet make three junctions a few pixels apart whose discs merge
     into one round island with no waist; the segmenter still puts a peak at each. Peaks
     closer than ``min_distance`` count as one, and each pixel joins its nearest peak."""
-    from skimage.feature import peak_local_max
-
     local = np.where(island, prob, 0.0)
     if float(local.max()) - float(local[island].min()) < 1e-3:  # flat (a binary mask): none
         return None
