@@ -146,7 +146,7 @@ def find_vertices(
         sub = _split_island(island, core_fraction) if areas[k] > 1.5 * typical else None
         if sub is None:
             sub = island.astype(np.int32)
-        if expected_radius:
+        if expected_radius and areas[k] > 1.5 * typical:  # only a big island has a big part
             sub = _resplit_at_peaks(sub, prob[sl], 1.5 * typical, 1.5 * expected_radius, peak_split)
         m = int(sub.max())
         labels[sl][island] = sub[island] + next_label - 1
