@@ -202,7 +202,7 @@ class Server:
         # Disconnects are found through the socket monitor, whose events carry the
         # connection's file descriptor; each request's frames carry the same descriptor
         # (SRCFD) for its client identity (daemon/peers.py).
-        self.monitor = router.get_monitor_socket(zmq.EVENT_DISCONNECTED)
+        self.monitor = router.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED)
         self.replies = self.ctx.socket(zmq.PULL)
         self.replies.bind(REPLY_ENDPOINT + f"-{id(self)}")
         self._start_lanes()
@@ -259,7 +259,7 @@ class Server:
                 events = dict(poller.poll(100))
                 if self.replies in events:
                     self._drain_replies()
-                if self.monitor in events:  # before requests: a closed fd may be reused
+                if self.monitor in events:
                     self._drain_monitor()
                 if self.router in events:
                     self._drain_requests()
@@ -325,8 +325,12 @@ class Server:
             except zmq.Again:
                 return
             identity, body = raw[0].bytes, [f.buffer for f in raw[1:]]
-            if len(raw) > 1:
-                self._track_peer(identity, raw[1])
+            # Every event that precedes this request is readable now (daemon/peers.py).
+            self._drain_monitor()
+            if len(raw) > 1 and not self._track_peer(identity, raw[1]):
+                rid = peek_id(bytes(body[0]))
+                log.info("client gone, request dropped", extra={"jobs": [rid]})
+                continue
             try:
                 self._handle(identity, body)
             except Exception:  # noqa: BLE001 - the loop must survive anything
@@ -340,14 +344,18 @@ class Server:
                     ),
                 )
 
-    def _track_peer(self, identity: bytes, frame: zmq.Frame) -> None:
+    def _track_peer(self, identity: bytes, frame: zmq.Frame) -> bool:
+        """Note who sent this request; False if the sender has already gone."""
         try:
             fd = frame.get(zmq.SRCFD)
         except zmq.ZMQError:
-            return
+            return True
         gone = self._peers.seen(fd, identity)
-        if gone is not None:  # that fd's last client has closed; its event comes late
-            self._forget(gone)
+        for other in gone:
+            if other != identity:
+                self._forget(other)
+        if identity in gone:
+            return False
         if identity not in self._owners:
             # With CURVE, fairness and per-client limits follow the artist's key, so that
             # opening more connections does not buy a bigger share.
@@ -356,6 +364,7 @@ class Server:
                 with contextlib.suppress(zmq.ZMQError):
                     owner = "key:" + frame.get("User-Id")
             self._owners[identity] = owner
+        return True
 
     def _drain_monitor(self) -> None:
         while True:
@@ -363,10 +372,15 @@ class Server:
                 event = recv_monitor_message(self.monitor, zmq.NOBLOCK)
             except zmq.Again:
                 return
-            if event["event"] == zmq.EVENT_DISCONNECTED:
-                identity = self._peers.disconnected(int(event["value"]))
-                if identity is not None:
-                    self._forget(identity)
+            fd = int(event["value"])
+            if event["event"] == zmq.EVENT_ACCEPTED:
+                identity = self._peers.accepted(fd)
+            elif event["event"] == zmq.EVENT_DISCONNECTED:
+                identity = self._peers.disconnected(fd)
+            else:
+                continue
+            if identity is not None:
+                self._forget(identity)
 
     def _forget(self, identity: bytes) -> None:
         uploads = [k for k in self._decoding if k[0] == identity]
