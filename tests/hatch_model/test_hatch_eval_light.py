@@ -113,3 +113,19 @@ def test_hatch_eval_score_tells_the_lit_side_from_the_wrong_one() -> None:
 def test_hatch_eval_baseline_rejects_unknown_kind() -> None:
     with pytest.raises(ValueError, match="unknown baseline"):
         lc.baseline_sketch(folder("cube", 0), "mystery")
+
+
+def test_hatch_eval_mask_tones_read_as_shading() -> None:
+    """A split model's masks are scored as a flat tone map: the ground-truth masks follow the
+    light nearly perfectly, and each mask draws in its own tone, darker from hi to shw."""
+    masks = np.zeros((4, 2, 4), np.float32)
+    for k in range(4):
+        masks[k, :, k] = 1.0
+    grey = lc.mask_tone_sketch(masks)
+    assert (np.diff(grey[0].astype(int)) < 0).all() and grey[0, 3] == 0
+    from daemon.models.hatch_nets import MASKS
+
+    for az in (0, 90):
+        f = folder("sphere", az)
+        true = np.stack([(lc.read(f, m) < 128).astype(np.float32) for m in MASKS])
+        assert lc.score_case(f, lc.mask_tone_sketch(true))["correlation"] > 0.9

@@ -323,11 +323,28 @@ def light_table(results: list[Evaluated], refs: dict[str, dict[str, Any]]) -> st
         )
     any_lc = next((lc for _, lc in rows if lc), {})
     flat = ", ".join(any_lc.get("cases_flat", [])) or "none"
-    return (
+    text = (
         "\n".join(lines)
         + f"\n\nMean of {any_lc.get('texture_origins', '?')} texture origins per case; cases "
         f"whose ground truth is one tone on the object are left out of the correlation ({flat})."
     )
+    split = [
+        (label, lc["mask_correlation"]) for label, lc in rows if lc and lc.get("mask_correlation")
+    ]
+    if split:
+        # where the light gets lost in a split model: its masks (G1) or drawing them (G2)
+        text += "\n\nThe split models' masks alone, read as shading (same cases):\n\n"
+        text += (
+            "| masks of | " + " | ".join(SHAPES) + " | mean |\n|---|" + "---|" * (len(SHAPES) + 1)
+        )
+        for label, mc in [*split, ("ground-truth masks", split[0][1]["ground_truth"])]:
+            m = mc.get("model", mc)
+            text += (
+                f"\n| {label} | "
+                + " | ".join(_f(m.get(k), ".2f") for k in (*SHAPES, "mean"))
+                + " |"
+            )
+    return text
 
 
 def plot_curves(metrics: Path, out: Path) -> Path:

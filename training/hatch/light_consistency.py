@@ -461,6 +461,60 @@ def hatch_probe(
     return sketches
 
 
+# The masks' tones (highlight, midtone, shade, cast shadow) in ink, light to dark.
+MASK_TONES = (1 / 3, 1 / 2, 2 / 3, 1.0)
+
+
+def mask_tone_sketch(masks: np.ndarray) -> np.ndarray:
+    """(4, H, W) mask probabilities (1 = in the mask, in MASKS' order) as a flat grey
+    "sketch" whose ink is each pixel's darkest likely tone: the masks read as shading."""
+    ink = np.zeros(masks.shape[1:], np.float32)
+    for tone, m in zip(MASK_TONES, masks, strict=True):
+        ink = np.where(m > 0.5, np.float32(tone), ink)
+    return np.clip(255.0 * (1.0 - ink) + 0.5, 0, 255).astype(np.uint8)
+
+
+def mask_correlation(model: HatchModel, probe: Path = PROBE_DIR) -> dict[str, Any] | None:
+    """The shading correlation of a split model's masks (G1 alone), with the ground truth
+    masks' beside it: tells whether the light is lost in G1 (the masks) or in G2 (drawing
+    them). None for a model without masks."""
+    if not model.has_masks:
+        return None
+    from daemon.models.hatch_nets import MASKS
+
+    got: dict[str, list[float]] = {s: [] for s in SHAPES}
+    truth: dict[str, list[float]] = {s: [] for s in SHAPES}
+    for s in SHAPES:
+        for a in AZIMUTHS:
+            folder = probe / case_id(s, a)
+            cnt, ill = read(folder, "cnt"), read(folder, "ill")
+            size = cnt.shape[0]
+            if size != model.size:
+                cnt = cv2.resize(cnt, (model.size, model.size), interpolation=cv2.INTER_AREA)
+                ill = cv2.resize(ill, (model.size, model.size), interpolation=cv2.INTER_AREA)
+            # G1 sees only the contour and the hint: any texture window will do
+            tex = probe_textures(TEXTURE, model.size)
+            window = texture_window(tex, *cnt.shape, np.random.default_rng(0), (0, 0))
+            c, i = to_unit(cnt)[None, None], to_unit(ill)[None, None]
+            out = model.run(c, i, to_unit(window)[None], None)
+            masks = (1.0 - out["masks"][0]) / 2.0  # the mask PNGs are black on white
+            masks = np.stack([cv2.resize(m, (size, size)) for m in masks])
+            true = np.stack([(read(folder, m) < 128).astype(np.float32) for m in MASKS])
+            ours = score_case(folder, mask_tone_sketch(masks))
+            ref = score_case(folder, mask_tone_sketch(true))
+            if ref["flat"] or ours["correlation"] is None or ref["correlation"] is None:
+                continue
+            got[s].append(ours["correlation"])
+            truth[s].append(ref["correlation"])
+
+    def means(v: dict[str, list[float]]) -> dict[str, float | None]:
+        per = {k: round(float(np.mean(x)), 3) if x else None for k, x in v.items()}
+        flat = [c for x in v.values() for c in x]
+        return {**per, "mean": round(float(np.mean(flat)), 3) if flat else None}
+
+    return {"model": means(got), "ground_truth": means(truth)}
+
+
 def light_consistency(
     model: HatchModel,
     probe: Path = PROBE_DIR,
@@ -500,6 +554,9 @@ def light_consistency(
     }
     for k, c in summary["per_case"].items():
         c["ground_truth_correlation"] = gt["per_case"][k]["correlation"]
+    masks = mask_correlation(model, probe)
+    if masks is not None:
+        summary["mask_correlation"] = masks
     sheet = np.concatenate(rows, axis=0)
     return summary, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)
 
