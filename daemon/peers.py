@@ -76,6 +76,8 @@ class PeerTable:
         if conn.identity is None:  # a request of its may still be queued
             self._silent[fd] = min(MAX_SILENT, self._silent[fd] + 1)
             return None
+        if self._conn_of.get(conn.identity) is not conn:
+            return None  # a chosen id that has moved to a newer connection: still here
         self._leave(conn.identity)
         return conn.identity
 
@@ -95,8 +97,8 @@ class PeerTable:
             cur = self._current[fd] = _Conn(fd)
         if identity in self._gone and (_counter(identity) is not None or not self._free(cur)):
             return [identity]  # a request that trailed its own disconnect
-        if conn is not None:  # a chosen id that reconnected on another fd
-            del self._conn_of[identity]
+        if conn is not None:  # a chosen id that reconnected on another fd (the old one's
+            del self._conn_of[identity]  # close, when it comes, must not take it away)
         if self._free(cur):
             self._bind(cur, identity)
             return []

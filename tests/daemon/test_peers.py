@@ -100,6 +100,17 @@ def test_chosen_routing_ids_may_reconnect_and_are_never_guessed_gone():
     assert t.seen(7, b"fourth") == []  # cannot tell which is older: cancel nobody
 
 
+def test_a_chosen_id_that_moved_is_not_taken_away_by_its_old_connection_closing():
+    t = PeerTable()
+    t.accepted(7)
+    t.seen(7, b"artist")
+    t.accepted(9)
+    assert t.seen(9, b"artist") == []  # reconnected before the old connection was reported
+    assert t.disconnected(7) is None
+    assert t.seen(9, b"artist") == []
+    assert t.disconnected(9) == b"artist"
+
+
 def test_back_to_back_clients_are_never_cancelled(fresh_daemon):
     """Close a client, connect the next at once, many times: each job must still run.
 
