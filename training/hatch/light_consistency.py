@@ -467,10 +467,12 @@ MASK_TONES = (1 / 3, 1 / 2, 2 / 3, 1.0)
 
 def mask_tone_sketch(masks: np.ndarray) -> np.ndarray:
     """(4, H, W) mask probabilities (1 = in the mask, in MASKS' order) as a flat grey
-    "sketch" whose ink is each pixel's darkest likely tone: the masks read as shading."""
-    ink = np.zeros(masks.shape[1:], np.float32)
-    for tone, m in zip(MASK_TONES, masks, strict=True):
-        ink = np.where(m > 0.5, np.float32(tone), ink)
+    "sketch" whose ink is each pixel's expected tone under them (soft, as G2 reads them);
+    a pixel in no mask is paper."""
+    p = np.clip(masks.astype(np.float32), 0.0, 1.0)
+    tones = np.asarray(MASK_TONES, np.float32)[:, None, None]
+    total = p.sum(axis=0)
+    ink = (tones * p).sum(axis=0) / np.maximum(total, 1e-6) * np.minimum(total, 1.0)
     return np.clip(255.0 * (1.0 - ink) + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -502,9 +504,10 @@ def mask_correlation(model: HatchModel, probe: Path = PROBE_DIR) -> dict[str, An
             true = np.stack([(read(folder, m) < 128).astype(np.float32) for m in MASKS])
             ours = score_case(folder, mask_tone_sketch(masks))
             ref = score_case(folder, mask_tone_sketch(true))
-            if ref["flat"] or ours["correlation"] is None or ref["correlation"] is None:
+            if ref["flat"] or ref["correlation"] is None:
                 continue
-            got[s].append(ours["correlation"])
+            # masks that put the whole interior in one tone follow no light: 0, not left out
+            got[s].append(ours["correlation"] if ours["correlation"] is not None else 0.0)
             truth[s].append(ref["correlation"])
 
     def means(v: dict[str, list[float]]) -> dict[str, float | None]:
