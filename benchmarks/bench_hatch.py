@@ -123,16 +123,18 @@ def main(argv: list[str] | None = None) -> int:
     if dm_ort is not None:
         ort_ms = median_ms(lambda: dm_ort.run(x, x, t, None), args.repeats)
         rows.append(("DM, ONNX Runtime", "256²", ort_ms))
-    e2e = end_to_end(list(dm_b.items()), args.repeats)
+    e2e = end_to_end([(f"DM, {k}", m) for k, m in dm_b.items()], args.repeats)
 
     # SP: two U-Nets (masks, then sketch), so it costs about twice DM; shipped when trained.
     sp = shipped("hatch_sp")
     sp_rows: list[tuple[str, float]] = []
     if sp is not None:
-        for backend, model in backends(sp, args.threads).items():
+        sp_b = backends(sp, args.threads)
+        for backend, model in sp_b.items():
             ms = median_ms(lambda model=model: model.run(x, x, t, None), args.repeats)
             sp_rows.append((backend, ms))
             rows.append((f"SP ({count_parameters(sp.gen) / 1e6:.1f}M), {backend}", "256²", ms))
+        e2e |= end_to_end([(f"SP, {k}", m) for k, m in sp_b.items()], args.repeats)
 
     print(f"hatching benchmark: {args.threads} torch/ORT threads, DM = {dm_what}\n")
     print(f"| {'network':<44} | size | median ms | vs pix2pix |")
@@ -150,10 +152,10 @@ def main(argv: list[str] | None = None) -> int:
             f"({best_dm:.1f} ms): {best_sp[1] / best_dm:.2f}x the time"
         )
     print("\nend to end (`hatch` pipeline: framing, gnomon, texture, network, map back):")
-    print(f"| {'canvas':<10} | {'backend':<13} | median ms |")
-    print(f"|{'-' * 12}|{'-' * 15}|-----------|")
-    for (size, backend), ms in e2e.items():
-        print(f"| {size:<10} | {backend:<13} | {ms:9.1f} |")
+    print(f"| {'canvas':<10} | {'model, backend':<20} | median ms |")
+    print(f"|{'-' * 12}|{'-' * 22}|-----------|")
+    for (size, backend), ms in sorted(e2e.items(), key=lambda kv: int(kv[0][0][:-1])):
+        print(f"| {size:<10} | {backend:<20} | {ms:9.1f} |")
     rss = daemon_peak_rss()
     if rss is not None:
         print(f"\ndaemon peak RSS after 3 hatch calls on a 1024² canvas: {rss:.0f} MB")

@@ -56,7 +56,7 @@ DEFAULTS: dict[str, Any] = {
     "azimuth": 135.0,
     "elevation": 40.0,
     "texture": "",  # "" = the hatch op's default set
-    "variant": "dm",
+    "variant": "sp",  # the hatch op's own default (daemon/hatch/ops.py PREFERRED_VARIANTS)
     "seed": 0,
 }
 

@@ -75,7 +75,7 @@ class AppletApp:
         # The model's inputs, as the user has set them.
         self.azimuth, self.elevation = 135.0, 40.0
         self.texture = ""
-        self.variant = "dm"
+        self.variant = "sp"  # the daemon's first choice (daemon/hatch/ops.py PREFERRED_VARIANTS)
         self.seed = 0
         self.known_revision = -1
         self.connection = CONNECTING  # as the window shows it (the link's threads may be ahead)

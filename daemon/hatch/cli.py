@@ -1,6 +1,6 @@
 """`dhi hatch`: hatch a contour drawing (or a folder of them) for a light direction.
 
-    dhi hatch IN.png --light AZ,EL [--texture NAME|DIR] [--variant dm] [--seed S]
+    dhi hatch IN.png --light AZ,EL [--texture NAME|DIR] [--variant sp|dm] [--seed S]
               -o OUT.png [--composite]
 
 OUT.png is an RGBA layer of the input's size whose alpha is the hatching ink; with
@@ -83,10 +83,11 @@ def hatch_file(ns: argparse.Namespace, src: Path, dst: Path, extra: dict, tex_bu
     args = {
         "azimuth": ns.light[0],
         "elevation": ns.light[1],
-        "variant": ns.variant,
         "seed": ns.seed,
         **extra,
     }
+    if ns.variant:
+        args["variant"] = ns.variant
     if ns.resolution:
         args["resolution"] = ns.resolution
     if ns.texture_scale:
@@ -159,7 +160,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="light azimuth and elevation in degrees (0 = from the right, 90 = from behind)",
     )
     p.add_argument("--texture", metavar="NAME|DIR", help="bundled texture set or a folder")
-    p.add_argument("--variant", default="dm", help="model variant: dm (default), sp, se")
+    p.add_argument(
+        "--variant", help="model variant: sp, dm or se (default: SP where shipped, else DM)"
+    )
     p.add_argument("--seed", type=int, default=0, help="texture window and noise seed")
     p.add_argument("--resolution", type=int, help="working pixels per frame side (tiles above)")
     p.add_argument(

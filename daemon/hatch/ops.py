@@ -147,6 +147,19 @@ def pick_backend(model: HatchModel, name: str, wait: bool) -> None:
         threading.Thread(target=build, name=f"{name}-onnx", daemon=True).start()
 
 
+# Without a `variant`, the best shipped model hatches: SP measured better than DM on every
+# score (docs/hatching.md) and stays interactive; DM is the fallback that always ships.
+PREFERRED_VARIANTS = ("sp", "dm")
+
+
+def default_variant() -> str:
+    """The variant a request without `variant` gets: the first of PREFERRED_VARIANTS loaded."""
+    for v in PREFERRED_VARIANTS:
+        if isinstance(MODELS.get(v), HatchModel):
+            return v
+    return PREFERRED_VARIANTS[-1]  # none loaded: DM's error says why
+
+
 def get_model(variant: str) -> HatchModel:
     entry = MODELS.get(variant)
     if isinstance(entry, HatchModel):
@@ -263,7 +276,11 @@ def parse_hatch(job: Job) -> HatchRequest:
             f"{limit} pixels; scale the drawing down or hatch a selection"
         )
     az, el = parse_light(job.args)
-    variant = arg_str(job.args, "variant", "dm", choices=VARIANTS)
+    variant = (
+        arg_str(job.args, "variant", None, choices=VARIANTS)
+        if job.args.get("variant") is not None
+        else default_variant()
+    )
     seed = arg_int(job.args, "seed", 0, 0, 2**31 - 1)
     resolution = job.args.get("resolution")
     if resolution is not None:

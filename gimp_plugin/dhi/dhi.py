@@ -49,7 +49,8 @@ PROCEDURES = [HATCH, VECTORISE, PLOT, EXPORT]
 # GIMP's Python a few hundred MB of bytes objects.
 PLUGIN_MAX_PIXELS = 64 * 1024 * 1024
 
-VARIANTS = [("dm", "DM (direct)"), ("sp", "SP (split)"), ("se", "SE (squeeze-excite)")]
+VARIANTS = [("sp", "SP (split)"), ("dm", "DM (direct)"), ("se", "SE (squeeze-excite)")]
+DEFAULT_VARIANT = "sp"  # the daemon's first choice too (daemon/hatch/ops.py PREFERRED_VARIANTS)
 RW = GObject.ParamFlags.READWRITE
 
 
@@ -1095,7 +1096,9 @@ class DhiPlugIn(Gimp.PlugIn):
             choice = Gimp.Choice.new()
             for i, (nick, label) in enumerate(VARIANTS):
                 choice.add(nick, i, label, "")
-            p.add_choice_argument("variant", "Model _variant", "DM, SP or SE", choice, "dm", RW)
+            p.add_choice_argument(
+                "variant", "Model _variant", "SP, DM or SE", choice, DEFAULT_VARIANT, RW
+            )
             p.add_int_argument("seed", "_Seed", "noise seed", 0, 2**31 - 1, 0, RW)
             p.add_boolean_argument(
                 "keep-lines",

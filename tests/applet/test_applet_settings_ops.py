@@ -29,7 +29,7 @@ def test_applet_settings_round_trip_and_persistence(tmp_path: Path) -> None:
     try:
         with Client(d.endpoint, timeout=10) as c:
             first = c.call("settings_get").result
-            assert first["settings"]["variant"] == "dm"
+            assert first["settings"]["variant"] == "sp"
             assert 0 <= first["settings"]["elevation"] <= 90
             assert first["path"] == str(cfg / "settings.json")
             got = c.call(

@@ -52,7 +52,8 @@ def test_hatchmodel_op_round_trip_keeps_the_size(daemon, shape: tuple[int, int, 
     result, out = call(daemon.endpoint, {**LIGHT, "seed": 2}, [("image", contour(h, w, c))])
     layer = np.asarray(out["layer"])
     assert layer.shape == (h, w, 4) and layer.dtype == np.uint8
-    assert result["width"] == w and result["height"] == h and result["variant"] == "dm"
+    # no variant asked for: the best shipped one (SP, which ships in the repo) hatches
+    assert result["width"] == w and result["height"] == h and result["variant"] == "sp"
     assert layer[:, :, 3].any()  # some hatching ink
 
 
@@ -190,3 +191,24 @@ def test_hatchmodel_cli_writes_layer_composite_and_folders(tmp_path: Path) -> No
     assert load_image(tmp_path / "o-composite.png").shape[:2] == (90, 120)
     assert main(["hatch", str(src), "--light", "45,30", "-o", str(tmp_path / "outs")]) == 0
     assert sorted(p.name for p in (tmp_path / "outs").iterdir()) == ["d0.png", "d1.png"]
+
+
+def test_hatchmodel_default_variant_is_sp_else_dm(monkeypatch) -> None:
+    """SP when it is loaded, DM when SP is missing or broken; the plug-in, the applet and the
+    shared settings start from the same first choice."""
+    from daemon.hatch import ops as hatch_ops
+    from daemon.settings_ops import DEFAULTS
+
+    loaded = object.__new__(hatch_ops.HatchModel)
+    monkeypatch.setattr(hatch_ops, "MODELS", {"dm": loaded, "sp": loaded})
+    assert hatch_ops.default_variant() == "sp"
+    monkeypatch.setattr(hatch_ops, "MODELS", {"dm": loaded, "sp": "weights corrupt"})
+    assert hatch_ops.default_variant() == "dm"
+    monkeypatch.setattr(hatch_ops, "MODELS", {"dm": loaded})
+    assert hatch_ops.default_variant() == "dm"
+    first = hatch_ops.PREFERRED_VARIANTS[0]
+    assert DEFAULTS["variant"] == first
+    plugin = (Path(__file__).parents[2] / "gimp_plugin" / "dhi" / "dhi.py").read_text()
+    assert f'DEFAULT_VARIANT = "{first}"' in plugin
+    applet = (Path(__file__).parents[2] / "tk_applet" / "app.py").read_text()
+    assert f'self.variant = "{first}"' in applet

@@ -94,7 +94,7 @@ def contour(h: int, w: int, k: int) -> np.ndarray:
     return grey[:, :, None]
 
 
-LIGHT = {"azimuth": 135.0, "elevation": 40.0}
+LIGHT = {"azimuth": 135.0, "elevation": 40.0, "variant": "dm"}  # DM: it has no masks (below)
 
 
 @pytest.mark.skipif(not (WEIGHTS_DIR / "hatch_dm.pt").exists(), reason="no hatch_dm weights")

@@ -240,8 +240,12 @@ def result_grid(
     header = np.full((28, grid.shape[1], 3), 255, np.uint8)
     labels = ["IN (light)"] + [r.label for r in results if r.label in preds] + ["GT"]
     w = grid.shape[1] // len(labels)
+    font = cv2.FONT_HERSHEY_SIMPLEX
     for k, text in enumerate(labels):
-        cv2.putText(header, text, (k * w + 6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+        # a long label shrinks to its column rather than running into the next one
+        width = cv2.getTextSize(text, font, 0.5, 1)[0][0]
+        scale = 0.5 * min(1.0, (w - 10) / max(width, 1))
+        cv2.putText(header, text, (k * w + 6, 20), font, scale, (0, 0, 0), 1)
     return cv2.cvtColor(np.concatenate([header, grid], axis=0), cv2.COLOR_RGB2BGR)
 
 
