@@ -432,6 +432,16 @@ def reference_scores(
     return {k: score_probe(reference_draw(k, texture), probe, texture, n_origins)[0] for k in kinds}
 
 
+def probe_inputs(folder: Path, side: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """(the probe's own side, contour, hint) of one case, at a model's working side."""
+    cnt, ill = read(folder, "cnt"), read(folder, "ill")
+    size = cnt.shape[0]
+    if size != side:
+        cnt = cv2.resize(cnt, (side, side), interpolation=cv2.INTER_AREA)
+        ill = cv2.resize(ill, (side, side), interpolation=cv2.INTER_AREA)
+    return size, cnt, ill
+
+
 def hatch_probe(
     model: HatchModel,
     folder: Path,
@@ -442,13 +452,8 @@ def hatch_probe(
     """The model's sketches of one probe case, straight in the training framing (uint8), one
     per texture origin (row, col, in the model's pixels), in one batch; without origins, one
     sketch from a random origin drawn from `seed`."""
-    cnt = read(folder, "cnt")
-    ill = read(folder, "ill")
-    size = cnt.shape[0]
+    size, cnt, ill = probe_inputs(folder, model.size)
     tex = probe_textures(texture, model.size)
-    if cnt.shape[0] != model.size:
-        cnt = cv2.resize(cnt, (model.size, model.size), interpolation=cv2.INTER_AREA)
-        ill = cv2.resize(ill, (model.size, model.size), interpolation=cv2.INTER_AREA)
     rng = np.random.default_rng(seed)
     windows = np.stack([texture_window(tex, *cnt.shape, rng, o) for o in (origins or [None])])
     n = len(windows)
@@ -476,24 +481,38 @@ def mask_tone_sketch(masks: np.ndarray) -> np.ndarray:
     return np.clip(255.0 * (1.0 - ink) + 0.5, 0, 255).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=4)
+def ground_truth_mask_scores(probe: Path = PROBE_DIR) -> dict[str, float | None]:
+    """Per case, the shading correlation of the true masks (None where the case is flat or
+    has nothing to correlate); the same for every model, so computed once."""
+    from daemon.models.hatch_nets import MASKS
+
+    scores: dict[str, float | None] = {}
+    for s in SHAPES:
+        for a in AZIMUTHS:
+            folder = probe / case_id(s, a)
+            true = np.stack([(read(folder, m) < 128).astype(np.float32) for m in MASKS])
+            ref = score_case(folder, mask_tone_sketch(true))
+            scores[case_id(s, a)] = None if ref["flat"] else ref["correlation"]
+    return scores
+
+
 def mask_correlation(model: HatchModel, probe: Path = PROBE_DIR) -> dict[str, Any] | None:
     """The shading correlation of a split model's masks (G1 alone), with the ground truth
     masks' beside it: tells whether the light is lost in G1 (the masks) or in G2 (drawing
     them). None for a model without masks."""
     if not model.has_masks:
         return None
-    from daemon.models.hatch_nets import MASKS
-
     got: dict[str, list[float]] = {s: [] for s in SHAPES}
     truth: dict[str, list[float]] = {s: [] for s in SHAPES}
+    reference = ground_truth_mask_scores(probe)
     for s in SHAPES:
         for a in AZIMUTHS:
+            ref = reference[case_id(s, a)]
+            if ref is None:  # flat, or nothing to correlate: left out, as in the sketch score
+                continue
             folder = probe / case_id(s, a)
-            cnt, ill = read(folder, "cnt"), read(folder, "ill")
-            size = cnt.shape[0]
-            if size != model.size:
-                cnt = cv2.resize(cnt, (model.size, model.size), interpolation=cv2.INTER_AREA)
-                ill = cv2.resize(ill, (model.size, model.size), interpolation=cv2.INTER_AREA)
+            size, cnt, ill = probe_inputs(folder, model.size)
             # G1 sees only the contour and the hint: any texture window will do
             tex = probe_textures(TEXTURE, model.size)
             window = texture_window(tex, *cnt.shape, np.random.default_rng(0), (0, 0))
@@ -501,14 +520,10 @@ def mask_correlation(model: HatchModel, probe: Path = PROBE_DIR) -> dict[str, An
             out = model.run(c, i, to_unit(window)[None], None)
             masks = (1.0 - out["masks"][0]) / 2.0  # the mask PNGs are black on white
             masks = np.stack([cv2.resize(m, (size, size)) for m in masks])
-            true = np.stack([(read(folder, m) < 128).astype(np.float32) for m in MASKS])
-            ours = score_case(folder, mask_tone_sketch(masks))
-            ref = score_case(folder, mask_tone_sketch(true))
-            if ref["flat"] or ref["correlation"] is None:
-                continue
+            ours = score_case(folder, mask_tone_sketch(masks))["correlation"]
             # masks that put the whole interior in one tone follow no light: 0, not left out
-            got[s].append(ours["correlation"] if ours["correlation"] is not None else 0.0)
-            truth[s].append(ref["correlation"])
+            got[s].append(ours if ours is not None else 0.0)
+            truth[s].append(ref)
 
     def means(v: dict[str, list[float]]) -> dict[str, float | None]:
         per = {k: round(float(np.mean(x)), 3) if x else None for k, x in v.items()}
