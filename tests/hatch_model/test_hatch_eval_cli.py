@@ -66,6 +66,10 @@ def test_hatch_eval_shipped_variants_table_grid_and_ceiling(tmp_path: Path, monk
     assert "| DM |" in table and "| SP | – | not shipped" in table and "| SE | – |" in table
     assert "TAM ground truth (ceiling)" in table and "Inception score: not computed" in table
     metrics = json.loads((out / "metrics.json").read_text())["DM"]
+    # the speed targets time the whole `hatch` pipeline on a canvas, not the network alone
+    for side in (256, 1024):
+        assert metrics[f"cpu_ms_{side}_end_to_end"] > 0
+    assert "`hatch`, 256² / 1024² canvas, ms" in table
     lc = metrics["light_consistency"]
     assert set(lc["ground_truth_correlation"]) == {*SHAPES, "mean"}
     assert lc["ground_truth_correlation"]["mean"] > 0.6 and lc["texture_origins"] == 8

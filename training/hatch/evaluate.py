@@ -158,8 +158,10 @@ def _timed(fn, repeats: int, warmup: int = 3) -> float:
 
 
 def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, Any]:
-    """Median ms of the network at 256x256 (eager torch, and ONNX Runtime as the daemon runs
-    it when available), and of the `hatch` pipeline on a 1024x1024 canvas."""
+    """Median ms of the network alone at 256x256 (eager torch, and ONNX Runtime as the daemon
+    runs it when available), and of the whole `hatch` pipeline on a 256x256 and a 1024x1024
+    canvas (crop, framing, network at its own scale, mapping back: what the issue's speed
+    targets time)."""
     from daemon.hatch.gnomon import render_gnomon
 
     old = torch.get_num_threads()
@@ -167,8 +169,9 @@ def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, A
     x = np.ones((1, 1, 256, 256), np.float32)
     t = np.ones((1, 4, 256, 256), np.float32)
     x[:, :, 100:156, 100:156] = -1.0
-    canvas = np.full((1024, 1024), 255, np.uint8)
-    cv2.circle(canvas, (512, 540), 260, 0, 3)
+    canvases = {side: np.full((side, side), 255, np.uint8) for side in (256, 1024)}
+    for side, canvas in canvases.items():
+        cv2.circle(canvas, (side // 2, side * 540 // 1024), side * 260 // 1024, 0, 3)
     tex = np.full((4, 256, 256), 255, np.uint8)
     out: dict[str, Any] = {"threads": threads}
     try:
@@ -188,15 +191,19 @@ def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, A
             pass
         for name, m in runners:
             out[f"cpu_ms_256_{name}"] = _timed(lambda m=m: m.run(x, x, t, seed=None), repeats)
-            out[f"cpu_ms_1024_end_to_end_{name}"] = _timed(
-                lambda m=m: hatch_canvas(m, canvas, lambda s: render_gnomon(135, 40, s), tex),
-                max(3, repeats // 3),
-                warmup=1,
-            )
+            for side, canvas in canvases.items():
+                out[f"cpu_ms_{side}_end_to_end_{name}"] = _timed(
+                    lambda m=m, c=canvas: hatch_canvas(
+                        m, c, lambda s: render_gnomon(135, 40, s), tex
+                    ),
+                    repeats if side == 256 else max(3, repeats // 3),
+                    warmup=1,
+                )
         best = runners[-1][0]
         out["backend"] = "onnxruntime" if best == "onnx" else "torch"
         out["cpu_ms_256"] = out[f"cpu_ms_256_{best}"]
-        out["cpu_ms_1024_end_to_end"] = out[f"cpu_ms_1024_end_to_end_{best}"]
+        for side in canvases:
+            out[f"cpu_ms_{side}_end_to_end"] = out[f"cpu_ms_{side}_end_to_end_{best}"]
     finally:
         torch.set_num_threads(old)
     return out
@@ -265,8 +272,8 @@ def fid_cell(m: dict[str, Any]) -> str:
 def table(results: list[Evaluated], not_shipped: list[str] | tuple[str, ...] = ()) -> str:
     """Table 4.1 style, in Markdown (KID in units of 10⁻³)."""
     lines = [
-        "| Model | Params | PSNR (dB) | SSIM | CPU ms 256² (torch / ORT) | 1024² end to end ms "
-        "| Light corr. | Shadow err. (°) | FID / KID ×10³ |",
+        "| Model | Params | PSNR (dB) | SSIM | net alone at 256², ms (torch / ORT) "
+        "| `hatch`, 256² / 1024² canvas, ms | Light corr. | Shadow err. (°) | FID / KID ×10³ |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
@@ -277,6 +284,7 @@ def table(results: list[Evaluated], not_shipped: list[str] | tuple[str, ...] = (
             f"| {r.label} | {params:.2f} M | {_f(m.get('psnr_db'), '.2f')} | "
             f"{_f(m.get('ssim'), '.3f')} | {_f(m.get('cpu_ms_256_torch'), '.1f')} / "
             f"{_f(m.get('cpu_ms_256_onnx'), '.1f')} | "
+            f"{_f(m.get('cpu_ms_256_end_to_end'), '.0f')} / "
             f"{_f(m.get('cpu_ms_1024_end_to_end'), '.0f')} | "
             f"{_f(lc.get('mean_correlation'), '.2f')} | "
             f"{_f(lc.get('mean_shadow_error_deg'), '.1f')} | {fid_cell(m)} |"
@@ -515,7 +523,15 @@ def run_eval(ns: argparse.Namespace) -> int:
     if ns.update_card:
         from training.hatch.export import update_card_metrics
 
-        keys = ("psnr_db", "ssim", "cpu_ms_256", "fid", "kid_mean", "kid_std")
+        keys = (
+            "psnr_db",
+            "ssim",
+            "cpu_ms_256",
+            "cpu_ms_256_end_to_end",
+            "fid",
+            "kid_mean",
+            "kid_std",
+        )
         for r in results:
             if not r.source.endswith(".pt") and ":" not in r.source:
                 m = {k: v for k, v in r.metrics.items()}
