@@ -77,6 +77,53 @@ def test_hatchmodel_real_training_steps_lower_the_loss(tmp_path: Path, variant: 
         assert last["mask_bce"] < first["mask_bce"]
 
 
+def test_hatchmodel_tone_labels_rebuild_the_target_exactly() -> None:
+    """The tone map rebuilt from the stored masks and diffuse render, drawn by the synthesis's
+    own TAM renderer with the sample's texture window, is the target sketch wherever the
+    contour leaves the paper untouched (ink is multiplied on top)."""
+    from daemon.hatch.tam import tam_render
+    from training.hatch.dataset import TONE_IGNORE, read_grey
+
+    data = Shad3sDataset(FIXTURE, "train", size=128, masks=True, tones=True)
+    white_cores = 0
+    for i in range(0, len(data), 4):
+        e = data.entries[i]
+        tones = data.load(i)["tones"]
+        assert tones.shape == (128, 128) and tones.dtype == np.int64
+        cnt = read_grey(e.folder / "cnt.png", 128)
+        assert set(np.unique(tones)) <= {0, 1, 2, 3, 4, TONE_IGNORE}
+        assert (tones[cnt < 128] == TONE_IGNORE).all()
+        drawn = tam_render(
+            np.where(tones == TONE_IGNORE, 0, tones).astype(np.uint8),
+            data.textures.get(e.texture),
+            data.texture_offset(e),
+        )
+        away = cnt == 255
+        sk = read_grey(e.folder / "sk.png", 128)
+        # all but a few pixels: the synthesis took N·L of rim and crease pixels from their
+        # neighbours before thresholding, which the stored diffuse render does not show
+        assert np.mean(drawn[away] != sk[away]) < 1e-3, e.id
+        hi = read_grey(e.folder / "hi.png", 128) < 128
+        white_cores += int(((tones == 0) & hi).sum())
+    assert white_cores > 0  # the paper core of highlights, which no mask holds, is labelled
+
+
+@pytest.mark.slow  # real training steps
+def test_hatchmodel_tone_loss_trains_the_tam_head(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = {**TINY, "variant": "sp", "head": "tam"}
+    trainer = Trainer(tiny_config(model=model, lr=1e-3, lambda_tone=10.0), tmp_path / "run")
+    batch = trainer._tensors(trainer.data.batch([0, 1]))
+    assert batch["tones"].shape == (2, 64, 64) and batch["tones"].dtype == torch.int64
+    run = trainer.runs[0]
+    first = trainer.step_run(run, batch)
+    for _ in range(14):
+        last = trainer.step_run(run, batch)
+    assert last["tone_xent"] < first["tone_xent"] and last["l1"] < first["l1"]
+    with pytest.raises(ConfigError, match="lambda_tone"):
+        tiny_config(lambda_tone=1.0)  # the direct head has no tones to score
+
+
 def test_hatchmodel_gan_losses_match_hand_computed_values(tmp_path: Path) -> None:
     logits = torch.tensor([[0.0, 2.0], [-1.0, 0.5]])
     vanilla = Trainer(tiny_config(), tmp_path / "a")

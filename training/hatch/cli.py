@@ -16,7 +16,17 @@ from pathlib import Path
 
 def _overrides(ns: argparse.Namespace) -> dict:
     o = {}
-    keys = ("variant", "data", "iterations", "max_minutes", "batch", "size", "threads", "gan_mode")
+    keys = (
+        "variant",
+        "data",
+        "iterations",
+        "max_minutes",
+        "batch",
+        "size",
+        "threads",
+        "gan_mode",
+        "lambda_tone",
+    )
     for key in keys:
         v = getattr(ns, key, None)
         if v is not None:
@@ -53,6 +63,12 @@ def train_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=int)
     p.add_argument("--size", type=int)
     p.add_argument("--threads", type=int)
+    p.add_argument(
+        "--lambda-tone",
+        type=float,
+        dest="lambda_tone",
+        help="weight of the TAM head's tone cross-entropy (0: off; may change on resume)",
+    )
     p.add_argument(
         "--gan-mode",
         choices=["vanilla", "lsgan"],

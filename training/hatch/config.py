@@ -36,6 +36,11 @@ class TrainConfig:
     beta1: float = 0.5
     beta2: float = 0.999
     lambda_l1: float = 100.0
+    # Cross-entropy of the TAM head's tone probabilities against the tone map the target was
+    # rendered from (0: off, the seed's losses). L1 on hatching only sees strokes: where a
+    # tone's texture is blank the wrong tone costs nothing, so it says little about *which*
+    # tone goes where, which is what following the light means.
+    lambda_tone: float = 0.0
     gan_mode: str = "vanilla"  # "vanilla" (BCE, the seed's) or "lsgan" (least squares)
     gan: bool = True  # False: the plain L1-only U-Net
     baseline: bool = False  # also train an L1-only twin of G on the very same batches
@@ -87,6 +92,8 @@ class TrainConfig:
             raise ConfigError("curriculum must list max solid counts in [1, 6], e.g. [1, 2, 3]")
         if self.texture_windows not in ("aligned", "random"):
             raise ConfigError('texture_windows must be "aligned" or "random"')
+        if self.lambda_tone < 0 or (self.lambda_tone > 0 and net.head != "tam"):
+            raise ConfigError('lambda_tone must be >= 0, and needs model.head = "tam"')
         if self.gan_mode not in ("vanilla", "lsgan"):
             raise ConfigError(f'gan_mode must be "vanilla" or "lsgan", not {self.gan_mode!r}')
         if self.device not in ("auto", "cpu", "cuda"):

@@ -29,6 +29,7 @@ log = logging.getLogger("dhi.train.hatch")
 
 INPUT_FILES = ("cnt", "ill")
 TARGET_FILES = ("sk",)
+TONE_IGNORE = 255  # tone label of contour pixels: the ink is drawn on top, whatever the tone
 
 
 class DatasetError(ValueError):
@@ -110,11 +111,13 @@ class Shad3sDataset:
         subsets: tuple[int, ...] | None = None,
         seed: int = 0,
         texture_windows: str = "aligned",
+        tones: bool = False,
     ) -> None:
         self.root = Path(root)
         self.split = split
         self.size = size
         self.masks = masks
+        self.tones = tones
         self.subsets = subsets
         if texture_windows not in ("aligned", "random"):
             raise DatasetError('texture_windows must be "aligned" or "random"')
@@ -139,10 +142,17 @@ class Shad3sDataset:
         """Indices of samples whose subset allows at most `max_solids` solids."""
         return np.array([i for i, e in enumerate(self.entries) if e.subset <= max_solids], int)
 
+    @staticmethod
+    def meta(e: Entry) -> dict:
+        try:
+            return json.loads((e.folder / "meta.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{e.folder}/meta.json is unreadable ({exc})") from None
+
     def texture_offset(self, e: Entry) -> tuple[int, int]:
         """The sketch's texture origin, in the scaled texture's pixels of this dataset's size."""
         try:
-            meta = json.loads((e.folder / "meta.json").read_text())
+            meta = self.meta(e)
             oy, ox = meta["texture"]["offset"]
             native = int(meta.get("size", self.size))
         except (OSError, ValueError, KeyError, TypeError) as exc:
@@ -172,7 +182,28 @@ class Shad3sDataset:
             out["masks"] = np.stack(
                 [to_unit(read_grey(e.folder / f"{m}.png", self.size)) for m in MASKS]
             )
+        if self.tones:
+            out["tones"] = self.tone_labels(e)
         return out
+
+    def tone_labels(self, e: Entry) -> np.ndarray:
+        """The six-tone index map the sketch was rendered from (H x W int64, 0 paper .. 4
+        the darkest texture; TONE_IGNORE under the contour), rebuilt with the synthesis's own
+        `tone_map` from the stored masks and the diffuse render: the highlight's paper core
+        (N·L >= the white breakpoint) is the one tone no mask holds."""
+        from daemon.hatch.gnomon import tone
+        from training.hatch_data.postprocess import Breakpoints, tone_map
+
+        meta = self.meta(e)
+        variant = meta.get("variant", {})
+        white = float(meta.get("breakpoints", {}).get("white", Breakpoints().white))
+        m = {k: read_grey(e.folder / f"{k}.png", self.size) < 128 for k in MASKS}
+        m["obj"] = m["hi"] | m["mid"] | m["sha"]
+        dif = read_grey(e.folder / "dif.png", self.size)
+        m["white"] = m["hi"] & (dif >= tone(np.float32(white)))
+        t = tone_map(m, variant.get("background", "white"), bool(variant.get("shadows", True)))
+        t[read_grey(e.folder / "cnt.png", self.size) < 128] = TONE_IGNORE
+        return t.astype(np.int64)
 
     def batch(self, indices: np.ndarray | list[int]) -> dict[str, np.ndarray]:
         items = []

@@ -12,6 +12,8 @@ gradient only fights L1, while the squared error keeps pulling fakes towards "re
 the mask and sketch terms are summed (Eq. 4.5-4.6); the binary masks are scored with
 cross-entropy on G1's logits rather than L1. With `baseline = true` an L1-only twin of the generator trains on the
 very same batches, so the "GAN vs plain U-Net" comparison has an equal budget.
+`lambda_tone > 0` adds a cross-entropy on the TAM head's tone probabilities against the
+sample's tone map (`Shad3sDataset.tone_labels`).
 
 `torchrun --nproc_per_node N -m training.hatch.train --config ddp` runs DDP: each rank
 draws its own batches, gradients are averaged, rank 0 writes everything.
@@ -42,7 +44,7 @@ from daemon.models.hatch_nets import (
     count_parameters,
 )
 from training.hatch.config import TrainConfig
-from training.hatch.dataset import Shad3sDataset
+from training.hatch.dataset import TONE_IGNORE, Shad3sDataset
 
 log = logging.getLogger("dhi.train.hatch")
 
@@ -96,6 +98,7 @@ class Trainer:
             masks=self.masks,
             seed=cfg.seed,
             texture_windows=cfg.texture_windows,
+            tones=cfg.lambda_tone > 0,
         )
         if len(self.data) == 0:
             raise RuntimeError(f"no {cfg.split!r} samples in {root}/manifest.jsonl yet")
@@ -156,7 +159,7 @@ class Trainer:
         out = {}
         for k, v in batch.items():
             t = torch.from_numpy(v).to(self.device, non_blocking=True)
-            if self.cfg.channels_last:
+            if self.cfg.channels_last and t.dim() == 4:  # not the (B, H, W) tone labels
                 t = t.contiguous(memory_format=torch.channels_last)
             out[k] = t
         return out
@@ -207,6 +210,11 @@ class Trainer:
             )
             loss_g = loss_g + cfg.lambda_l1 * loss_mask
             losses["mask_bce"] = float(loss_mask.detach())
+        if cfg.lambda_tone > 0:
+            log_p = torch.log(out["tones"].float().clamp_min(1e-6))
+            loss_tone = F.nll_loss(log_p, b["tones"], ignore_index=TONE_IGNORE)
+            loss_g = loss_g + cfg.lambda_tone * loss_tone
+            losses["tone_xent"] = float(loss_tone.detach())
         if run.disc is not None:
             disc = self._unwrap(run.disc)
             for p in run.disc.parameters():
