@@ -32,7 +32,7 @@ def test_hatch_eval_shipped_variants_table_grid_and_ceiling(tmp_path: Path, monk
             "size": 64,
             "batch": 2,
             "iterations": 2,
-            "model": {"variant": "dm", "ngf": 8, "ndf": 8, "depth": 4},
+            "model": {"variant": "dm", "ngf": 8, "ndf": 8, "depth": 4, "head": "tam"},
             "log_every": 1,
             "sample_every": 0,
             "ckpt_every": 2,
@@ -70,6 +70,8 @@ def test_hatch_eval_shipped_variants_table_grid_and_ceiling(tmp_path: Path, monk
     for side in (256, 1024):
         assert metrics[f"cpu_ms_{side}_end_to_end"] > 0
     assert "`hatch`, 256² / 1024² canvas, ms" in table
+    acc = metrics["tone_accuracy"]  # the TAM head's tones against the rebuilt tone maps
+    assert 0.0 <= acc["balanced"] <= 1.0 and "0" in acc and "Tone accuracy per true tone" in table
     lc = metrics["light_consistency"]
     assert set(lc["ground_truth_correlation"]) == {*SHAPES, "mean"}
     assert lc["ground_truth_correlation"]["mean"] > 0.6 and lc["texture_origins"] == 8

@@ -35,8 +35,10 @@ import torch
 from tqdm import tqdm
 
 from daemon.hatch.infer import HatchModel, from_unit, hatch_canvas
+from daemon.models.hatch_nets import TONES
 from training.hatch.dataset import Shad3sDataset
 
+N_TEXTURED = len(TONES)  # textured tones 1..4 of the six; 0 is paper, 5 ink
 log = logging.getLogger("dhi.eval.hatch")
 
 
@@ -81,16 +83,25 @@ def heldout_metrics(
     model: HatchModel, data: Shad3sDataset, limit: int
 ) -> tuple[dict[str, Any], list[np.ndarray], list[np.ndarray]]:
     """PSNR/SSIM (data_range 255) over up to `limit` held-out samples, overall and per subset;
-    also every prediction and its ground truth (uint8), for FID/KID and the grid."""
+    with the TAM head and a dataset that carries tone labels, the accuracy of the predicted
+    tone (argmax) per true tone; also every prediction and its ground truth (uint8), for
+    FID/KID and the grid."""
     from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
     idx = heldout_indices(data, limit)
     n = len(idx)
     psnr, ssim, subsets = [], [], []
     preds, gts = [], []
+    hits, totals = np.zeros(N_TEXTURED + 1, np.int64), np.zeros(N_TEXTURED + 1, np.int64)
     for i in tqdm(idx, desc="held-out PSNR/SSIM", unit="sample", leave=False):
         s = data.load(int(i), rng=np.random.default_rng(int(i)))  # same texture per model
         out = model.run(s["cnt"][None], s["ill"][None], s["tex"][None], seed=None)
+        if "tones" in out and "tones" in s:
+            true, guess = s["tones"], out["tones"][0].argmax(0)
+            for t in range(len(totals)):
+                at = true == t
+                totals[t] += int(at.sum())
+                hits[t] += int((guess[at] == t).sum())
         pred, gt = from_unit(out["sketch"][0, 0]), from_unit(s["sk"][0])
         psnr.append(float(peak_signal_noise_ratio(gt, pred, data_range=255)))
         ssim.append(float(structural_similarity(gt, pred, data_range=255)))
@@ -114,7 +125,27 @@ def heldout_metrics(
         "data_range": 255,
         "per_subset": per,
     }
+    if totals.sum():
+        acc = {
+            str(t): round(float(hits[t] / totals[t]), 3) for t in range(len(totals)) if totals[t]
+        }
+        acc["balanced"] = round(float(np.mean(list(acc.values()))), 3)
+        metrics["tone_accuracy"] = acc
     return metrics, preds, gts
+
+
+def tone_table(results: list[Evaluated]) -> str:
+    """Per true tone, how often the TAM head's most likely tone is it (held-out scenes)."""
+    rows = [r for r in results if "tone_accuracy" in r.metrics]
+    if not rows:
+        return ""
+    names = ["paper", *(f"tone {t}" for t in range(1, N_TEXTURED + 1))]
+    lines = ["| Model | " + " | ".join(names) + " | balanced |", "|---|" + "---|" * 6]
+    for r in rows:
+        acc = r.metrics["tone_accuracy"]
+        cells = [_f(acc.get(str(t)), ".2f") for t in range(N_TEXTURED + 1)]
+        lines.append(f"| {r.label} | " + " | ".join(cells) + f" | {_f(acc['balanced'], '.2f')} |")
+    return "\n".join(lines)
 
 
 def fid_metrics(
@@ -456,7 +487,7 @@ def run_eval(ns: argparse.Namespace) -> int:
     root = Path(ns.data)
     if (root / "manifest.jsonl").exists():
         size = results[0].model.size
-        data = Shad3sDataset(root, ns.split, size, masks=False)
+        data = Shad3sDataset(root, ns.split, size, masks=False, tones=True)
         if len(data) == 0:
             log.warning("no %r samples in %s: PSNR/SSIM skipped", ns.split, root)
             data = None
@@ -496,6 +527,12 @@ def run_eval(ns: argparse.Namespace) -> int:
     per = subset_table(results)
     if per:
         text += "\n\nPSNR / SSIM per subset (held-out scenes):\n\n" + per
+    tones = tone_table(results)
+    if tones:
+        text += (
+            "\n\nTone accuracy per true tone (held-out scenes, contour pixels left out): how "
+            "often the most likely predicted tone is the one the target was drawn in:\n\n" + tones
+        )
     if not ns.no_light:
         text += "\n\nLight consistency per shape (probe: 8 azimuths, elevation 40°):\n\n"
         text += light_table(results, light_references())
