@@ -212,3 +212,43 @@ def test_hatchmodel_config_errors_are_specific(tmp_path: Path) -> None:
         load_config(bad)
     for name in ("cpu", "gpu", "ddp"):
         assert load_config(name).net().variant == "dm"
+
+
+@pytest.mark.slow  # a real training process, stopped by a signal and resumed
+def test_hatchmodel_sigterm_stops_after_an_iteration_and_the_run_resumes(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        f'data = "{FIXTURE}"\nsize = 64\nbatch = 2\niterations = 100000\nlog_every = 1\n'
+        "sample_every = 0\nckpt_every = 0\nckpt_minutes = 60\nthreads = 1\n"
+        '[model]\nvariant = "dm"\nngf = 8\nndf = 8\ndepth = 4\n'
+    )
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "training.hatch.train", "--config", str(config), "--out", str(out)]
+    cmd.append("--no-progress")
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    metrics = out / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while not (metrics.exists() and len(metrics.read_text().splitlines()) >= 3):
+        assert proc.poll() is None and time.monotonic() < deadline, "training did not start"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "stopped at iteration" in err and "rerun the same command to resume" in err
+    done = int(err.split("stopped at iteration ")[1].split()[0])
+    ckpt = torch.load(out / "ckpt_last.pt", map_location="cpu", weights_only=False)
+    assert ckpt["iteration"] == done >= 3  # saved with the last finished iteration, not older
+    logged = [json.loads(x)["iter"] for x in metrics.read_text().splitlines()]
+    assert logged[-1] == done  # nothing logged that the checkpoint does not hold
+
+    again = subprocess.run(
+        [*cmd, "--iterations", str(done + 2)], capture_output=True, text=True, timeout=120
+    )
+    assert again.returncode == 0, again.stderr
+    assert f"resumed {out / 'ckpt_last.pt'} at iteration {done}" in again.stderr
+    assert json.loads(metrics.read_text().splitlines()[-1])["iter"] == done + 2

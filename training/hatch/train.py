@@ -22,11 +22,15 @@ draws its own batches, gradients are averaged, rank 0 writes everything.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -379,48 +383,78 @@ class Trainer:
         sums: dict[str, float] = {}
         n_sum = 0
         t_start = time.monotonic() - self.elapsed
-        while self.iteration < cfg.iterations and self.progress() < 1.0:
-            if cfg.refresh_every and self.iteration % cfg.refresh_every == 0 and self.iteration:
-                self.data.refresh()
-            pool = self.pool()
-            lr = self.set_lr()
-            picks = self.rng.choice(pool, size=cfg.batch, replace=len(pool) < cfg.batch)
-            b = self._tensors(self.data.batch(picks))
-            for r in self.runs:
-                for k, v in self.step_run(r, b).items():
-                    sums[f"{r.name}/{k}"] = sums.get(f"{r.name}/{k}", 0.0) + v
-            n_sum += 1
-            self.iteration += 1
-            self.elapsed = time.monotonic() - t_start
-            bar.update(1)
-            if self.iteration % cfg.log_every == 0 or self.iteration == cfg.iterations:
-                means = {k: v / n_sum for k, v in sums.items()}
-                self.history_tail = means
-                self.log_metrics(
-                    {
-                        "iter": self.iteration,
-                        "time_s": round(self.elapsed, 1),
-                        "stage_max_solids": self.stage(),
-                        "pool": int(len(pool)),
-                        "lr": lr,
-                        "gan_mode": cfg.gan_mode,
-                        **{k: round(v, 5) for k, v in means.items()},
-                    }
-                )
-                bar.set_postfix({k: f"{v:.3f}" for k, v in means.items() if k.endswith("l1")})
-                sums, n_sum = {}, 0
-            if cfg.sample_every and self.iteration % cfg.sample_every == 0:
-                self.sample_grid()
-            due = time.monotonic() - last_ckpt > 60 * cfg.ckpt_minutes
-            if (cfg.ckpt_every and self.iteration % cfg.ckpt_every == 0) or due:
-                self.save()
-                last_ckpt = time.monotonic()
+        with stop_requests() as stop:
+            while self.iteration < cfg.iterations and self.progress() < 1.0 and not stop:
+                if cfg.refresh_every and self.iteration % cfg.refresh_every == 0 and self.iteration:
+                    self.data.refresh()
+                pool = self.pool()
+                lr = self.set_lr()
+                picks = self.rng.choice(pool, size=cfg.batch, replace=len(pool) < cfg.batch)
+                b = self._tensors(self.data.batch(picks))
+                for r in self.runs:
+                    for k, v in self.step_run(r, b).items():
+                        sums[f"{r.name}/{k}"] = sums.get(f"{r.name}/{k}", 0.0) + v
+                n_sum += 1
+                self.iteration += 1
+                self.elapsed = time.monotonic() - t_start
+                bar.update(1)
+                if self.iteration % cfg.log_every == 0 or self.iteration == cfg.iterations:
+                    means = {k: v / n_sum for k, v in sums.items()}
+                    self.history_tail = means
+                    self.log_metrics(
+                        {
+                            "iter": self.iteration,
+                            "time_s": round(self.elapsed, 1),
+                            "stage_max_solids": self.stage(),
+                            "pool": int(len(pool)),
+                            "lr": lr,
+                            "gan_mode": cfg.gan_mode,
+                            **{k: round(v, 5) for k, v in means.items()},
+                        }
+                    )
+                    bar.set_postfix({k: f"{v:.3f}" for k, v in means.items() if k.endswith("l1")})
+                    sums, n_sum = {}, 0
+                if cfg.sample_every and self.iteration % cfg.sample_every == 0:
+                    self.sample_grid()
+                due = time.monotonic() - last_ckpt > 60 * cfg.ckpt_minutes
+                if (cfg.ckpt_every and self.iteration % cfg.ckpt_every == 0) or due:
+                    self.save()
+                    last_ckpt = time.monotonic()
+
         bar.close()
         self.save()
         self.sample_grid()
         if self.rank == 0:
+            if stop:
+                print(
+                    f"stopped at iteration {self.iteration} ({stop[0].name}); saved "
+                    f"{self.out / 'ckpt_last.pt'}; rerun the same command to resume",
+                    file=sys.stderr,
+                )
             log.info("done: %d iterations in %.1f min", self.iteration, self.elapsed / 60)
         return self.history_tail
+
+
+@contextlib.contextmanager
+def stop_requests() -> Iterator[list[signal.Signals]]:
+    """Ctrl-C or SIGTERM asks the loop to stop after the current iteration (so the checkpoint
+    it then saves is a consistent one); a second Ctrl-C interrupts at once."""
+    stop: list[signal.Signals] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield stop  # signals can only be caught on the main thread
+        return
+
+    def on_signal(signum: int, frame: object) -> None:
+        if stop and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop.append(signal.Signals(signum))
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
 
 
 def generator_state(ckpt_path: Path, run: str = "gan") -> tuple[dict, HatchNetConfig, dict]:
