@@ -56,13 +56,16 @@ def cpu_session(path: Path | str, threads: int) -> Any:
 BACKENDS = ("auto", "onnx", "torch", "bf16")
 
 
-def backend_wanted(env: str) -> str:
+def backend_wanted(env: str, native_bf16_wins: bool = True) -> str:
     """The CPU backend a model runs on: "bf16", "onnx" or "torch", from ``$env``.
 
     ``auto`` (the default) picks eager torch in bfloat16 where the CPU computes bf16 in
-    hardware (AMX or AVX-512 BF16: 1.5-1.8x faster than ONNX Runtime in fp32 there, and the
-    graphs it yields are the same, benchmarks/bench_seg.py), else ONNX Runtime in fp32 when
-    it is installed, else eager torch in fp32. ``onnx``, ``torch`` and ``bf16`` force one.
+    hardware (AMX or AVX-512 BF16: 1.5-1.8x faster than ONNX Runtime in fp32 there for the
+    segmentation net, and the graphs it yields are the same, benchmarks/bench_seg.py) and
+    `native_bf16_wins`, else ONNX Runtime in fp32 when it is installed, else eager torch in
+    fp32. ``onnx``, ``torch`` and ``bf16`` force one. The hatching nets pass
+    `native_bf16_wins=False`: they always run at their own 128² scale, where ONNX Runtime is
+    the faster end to end (benchmarks/bench_hatch.py, the `hatch` pipeline rows).
     """
     from daemon import device
 
@@ -72,7 +75,7 @@ def backend_wanted(env: str) -> str:
         want = "auto"
     if want == "torch":
         return "torch"
-    if want == "bf16" or (want == "auto" and device.cpu_bf16_native()):
+    if want == "bf16" or (want == "auto" and native_bf16_wins and device.cpu_bf16_native()):
         return "bf16"
     # Found, not imported: `info` asks this on the socket loop, and importing onnx (protobuf
     # and all) takes seconds on a busy machine.
@@ -90,6 +93,6 @@ def describe_backends() -> dict[str, Any]:
     names = {"bf16": "torch-cpu-bf16", "onnx": "onnxruntime", "torch": "torch"}
     return {
         "segmentation": names[backend_wanted("DHI_SEG_BACKEND")],
-        "hatching": names[backend_wanted("DHI_HATCH_BACKEND")],
+        "hatching": names[backend_wanted("DHI_HATCH_BACKEND", native_bf16_wins=False)],
         "cpu_bf16_native": device.cpu_bf16_native(),
     }

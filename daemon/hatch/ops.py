@@ -109,9 +109,9 @@ def onnx_path(name: str, card: dict[str, Any]) -> Path:
 
 
 def pick_backend(model: HatchModel, name: str, wait: bool) -> None:
-    """Move `model` to eager torch in bf16 where the CPU has native bf16 (1.9x faster than
-    ONNX Runtime there), else to ONNX Runtime (1.06x faster than eager torch on an idle
-    2-core CPU, 2-10x under load: benchmarks/bench_hatch.py). The ONNX copy is traced from
+    """Move `model` to ONNX Runtime (faster than eager torch, and on a CPU with native bf16
+    also faster than torch in bf16 end to end, since the network runs at its own 128² scale:
+    benchmarks/bench_hatch.py), or to bf16 when DHI_HATCH_BACKEND=bf16. The ONNX copy is traced from
     the loaded fp16 weights once and cached by their sha256 (daemon/onnx_cache.py). In the
     daemon the first request starts the export in the background while torch serves;
     in-process callers (`dhi hatch`) wait for it once."""
@@ -122,10 +122,10 @@ def pick_backend(model: HatchModel, name: str, wait: bool) -> None:
     if device.is_cuda():  # ONNX Runtime here is the CPU build: eager torch, fp16, on the GPU
         model.backend_note = f"--device {device.current()}: torch in fp16"
         return
-    wanted = onnx_cache.backend_wanted("DHI_HATCH_BACKEND")
+    wanted = onnx_cache.backend_wanted("DHI_HATCH_BACKEND", native_bf16_wins=False)
     if wanted == "bf16":
         model.use_cpu_bf16()
-        model.backend_note = "this CPU has native bf16 (or DHI_HATCH_BACKEND=bf16): torch in bf16"
+        model.backend_note = "DHI_HATCH_BACKEND=bf16: torch in bf16"
         return
     if wanted != "onnx":
         model.backend_note = "DHI_HATCH_BACKEND=torch or onnx/onnxruntime not installed"

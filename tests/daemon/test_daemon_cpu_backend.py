@@ -50,6 +50,18 @@ def test_backend_follows_the_setting_and_the_cpu(
     assert onnx_cache.backend_wanted("DHI_TEST_BACKEND") == expected
 
 
+def test_hatching_takes_onnx_runtime_on_auto_even_with_native_bf16(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the hatching nets run at their own 128² scale, where ONNX Runtime is faster end to end
+    monkeypatch.setattr(device, "cpu_bf16_native", lambda: True)
+    monkeypatch.setenv("DHI_TEST_BACKEND", "auto")
+    assert onnx_cache.backend_wanted("DHI_TEST_BACKEND", native_bf16_wins=False) == "onnx"
+    assert onnx_cache.backend_wanted("DHI_TEST_BACKEND") == "bf16"  # the segmentation net's
+    monkeypatch.setenv("DHI_TEST_BACKEND", "bf16")
+    assert onnx_cache.backend_wanted("DHI_TEST_BACKEND", native_bf16_wins=False) == "bf16"
+
+
 def test_an_unknown_backend_setting_warns_and_means_auto(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
