@@ -129,6 +129,8 @@ def export(
             "lr": cfg["lr"],
             "beta1": cfg["beta1"],
             "lambda_l1": cfg["lambda_l1"],
+            "lambda_tone": cfg.get("lambda_tone", 0.0),  # the last leg's, when it was resumed
+            "gan_mode": cfg.get("gan_mode", "vanilla"),
             "curriculum": cfg["curriculum"],
             "command": command,
             "checkpoint": str(ckpt),
