@@ -140,7 +140,10 @@ def tone_table(results: list[Evaluated]) -> str:
     if not rows:
         return ""
     names = ["paper", *(f"tone {t}" for t in range(1, N_TEXTURED + 1))]
-    lines = ["| Model | " + " | ".join(names) + " | balanced |", "|---|" + "---|" * 6]
+    lines = [
+        "| Model | " + " | ".join(names) + " | balanced |",
+        "|---|" + "---|" * (len(names) + 1),
+    ]
     for r in rows:
         acc = r.metrics["tone_accuracy"]
         cells = [_f(acc.get(str(t)), ".2f") for t in range(N_TEXTURED + 1)]
