@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import itertools
 import statistics
 import sys
 import tempfile
@@ -29,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from daemon import device  # noqa: E402
 from daemon.hatch.gnomon import render_gnomon  # noqa: E402
-from daemon.hatch.infer import HatchModel, hatch_canvas  # noqa: E402
+from daemon.hatch.infer import HatchModel, clear_texture_cache, hatch_canvas  # noqa: E402
 from daemon.models.hatch_nets import (  # noqa: E402
     HatchNetConfig,
     build_generator,
@@ -206,18 +207,33 @@ def daemon_peak_rss(side: int = 1024, calls: int = 3) -> float | None:
 
 
 def end_to_end(models: list[tuple[str, HatchModel]], repeats: int) -> dict:
-    tex = np.random.default_rng(0).integers(0, 256, (4, 256, 256)).astype(np.uint8)
+    """The `hatch` op's pipeline as the daemon runs it (its default bundled texture set), the
+    same drawing re-hatched under a new light each call: the gnomon is rendered every time
+    (the op caches it per light), the texture set's rescaled copy is reused. "cold" rows also
+    forget that copy each call, as the first request on a new drawing size pays it."""
+    from daemon.hatch.ops import bundled_texture_set
+    from daemon.hatch.tam import TEXTURE_SETS
+
+    tex = bundled_texture_set(next(iter(TEXTURE_SETS)))
     out = {}
     for side in (256, 512, 1024):
         canvas = np.full((side, side), 255, np.uint8)
         cv2.rectangle(canvas, (side // 3, side // 3), (2 * side // 3, 2 * side // 3), 0, 2)
         cv2.circle(canvas, (side // 2, side // 3), side // 8, 0, 2)
         for backend, model in models:
+            lights = itertools.count()
 
-            def run(model: HatchModel = model, canvas: np.ndarray = canvas) -> None:
-                hatch_canvas(model, canvas, lambda s: render_gnomon(135, 40, s), tex, seed=1)
+            def run(model: HatchModel = model, canvas: np.ndarray = canvas, lights=lights) -> None:
+                az = float(next(lights) % 360)
+                hatch_canvas(model, canvas, lambda s: render_gnomon(az, 40, s), tex, seed=1)
+
+            def cold(model: HatchModel = model, canvas: np.ndarray = canvas) -> None:
+                clear_texture_cache()
+                run(model, canvas)
 
             out[(f"{side}²", backend)] = median_ms(run, max(5, repeats // 2))
+            if side == 256:
+                out[(f"{side}²", f"{backend}, cold")] = median_ms(cold, max(5, repeats // 2))
     return out
 
 

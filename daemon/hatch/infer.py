@@ -160,6 +160,7 @@ class HatchModel:
         self._where, self._dtype = "cpu", torch.float32  # where `gen` is now
         self._cpu_dtype = torch.float32  # the precision on the CPU (bf16 where native)
         self._channels_last = False
+        self._layers = noise_layers(self.gen)  # the modules never change after loading
 
     @classmethod
     def from_state(cls, state: dict[str, Any], card: dict[str, Any]) -> HatchModel:
@@ -211,13 +212,13 @@ class HatchModel:
         gets exactly the noise each would get alone (None entries: no noise); None: off."""
         if seed is None:
             return None
+        layers = self._layers
         if isinstance(seed, int):
-            return make_noise(self.gen, b, h, w, seed)
+            return make_noise(self.gen, b, h, w, seed, layers)
         if len(seed) != b:
             raise ValueError(f"{len(seed)} seeds for a batch of {b}")
-        layers = noise_layers(self.gen)
         parts = [
-            make_noise(self.gen, 1, h, w, s)
+            make_noise(self.gen, 1, h, w, s, layers)
             if s is not None
             else [np.ones((1, c, h // f, w // f), np.float32) for _, c, f in layers]
             for s in seed
@@ -244,10 +245,7 @@ class HatchModel:
         masks = self._noise(b, h, w, seed)
         if self.onnx is not None:
             if masks is None:
-                masks = [
-                    np.ones((b, c, h // f, w // f), np.float32)
-                    for _, c, f in noise_layers(self.gen)
-                ]
+                masks = [np.ones((b, c, h // f, w // f), np.float32) for _, c, f in self._layers]
             out = self.onnx.run(arrays, masks)
         else:
             with self._lock:
@@ -368,7 +366,37 @@ def scale_texture(tex: np.ndarray, scale: float) -> np.ndarray:
         return tex
     h, w = tex.shape[1:]
     size = (max(8, round(w * scale)), max(8, round(h * scale)))
-    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC
+    frozen = not tex.flags.writeable and tex.base is None
+    if not frozen:
+        return _resize_texture(tex, size, scale < 1)
+    key = (id(tex), size)
+    with _SCALED_LOCK:
+        hit = _SCALED.get(key)
+        if hit is None or hit[0] is not tex:
+            hit = (tex, _resize_texture(tex, size, scale < 1))
+            hit[1].setflags(write=False)
+            _SCALED[key] = hit
+            while len(_SCALED) > _SCALED_MAX:
+                _SCALED.pop(next(iter(_SCALED)))
+    return hit[1]
+
+
+# Rescaled copies of read-only texture sets (the daemon's bundled ones), by (id, size): a
+# non-integer area resize of a set costs ~2 ms, a tenth of a 256² hatch, and every request
+# on the same drawing needs the same one. Each entry holds its source, so the id stays valid.
+_SCALED: dict[tuple[int, tuple[int, int]], tuple[np.ndarray, np.ndarray]] = {}
+_SCALED_MAX = 32
+_SCALED_LOCK = threading.Lock()
+
+
+def clear_texture_cache() -> None:
+    """Forget the rescaled texture sets (for timing the first request on a drawing)."""
+    with _SCALED_LOCK:
+        _SCALED.clear()
+
+
+def _resize_texture(tex: np.ndarray, size: tuple[int, int], down: bool) -> np.ndarray:
+    interp = cv2.INTER_AREA if down else cv2.INTER_CUBIC
     return np.stack([cv2.resize(t, size, interpolation=interp) for t in tex])
 
 

@@ -115,11 +115,20 @@ def noise_layers(model: nn.Module) -> list[tuple[NoiseDropout, int, int]]:
     return found
 
 
-def make_noise(model: nn.Module, batch: int, h: int, w: int, seed: int) -> list[np.ndarray]:
-    """Seeded keep-masks for every noise layer of `model` at padded input size h x w."""
+def make_noise(
+    model: nn.Module,
+    batch: int,
+    h: int,
+    w: int,
+    seed: int,
+    layers: list[tuple[NoiseDropout, int, int]] | None = None,
+) -> list[np.ndarray]:
+    """Seeded keep-masks for every noise layer of `model` at padded input size h x w
+    (`layers`: `noise_layers(model)` when the caller keeps it, as walking the modules costs
+    about as much as drawing the masks)."""
     rng = np.random.default_rng(seed)
     masks = []
-    for layer, c, f in noise_layers(model):
+    for layer, c, f in noise_layers(model) if layers is None else layers:
         keep = rng.random((batch, c, h // f, w // f)) >= layer.p
         masks.append((keep / (1.0 - layer.p)).astype(np.float32))
     return masks

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from daemon.hatch.gnomon import render_gnomon
+from daemon.hatch import infer
 from daemon.hatch.infer import (
     Framing,
     HatchInputError,
@@ -18,6 +19,7 @@ from daemon.hatch.infer import (
     infer_working,
     ink_bbox,
     ink_of,
+    scale_texture,
     tile_starts,
 )
 from daemon.models.hatch_nets import HatchNetConfig, build_generator
@@ -137,3 +139,27 @@ def test_hatchmodel_tam_tones_are_rendered_at_canvas_resolution() -> None:
     assert edges(fine.layer) > edges(coarse.layer)
     with pytest.raises(HatchInputError, match="texture_scale"):
         hatch_canvas(model, grey, hint, TEX, texture_scale=100.0)
+
+
+def test_hatchmodel_rescaled_read_only_textures_are_reused_and_identical() -> None:
+    """The daemon's bundled sets are read-only, so their rescaled copy is kept per size; a
+    writable set may change between calls, so it is rescaled every time."""
+    infer.clear_texture_cache()
+    frozen = TEX.copy()
+    frozen.setflags(write=False)
+    first = scale_texture(frozen, 0.8125)
+    again = scale_texture(frozen, 0.8125)
+    assert again is first and not first.flags.writeable
+    writable = TEX.copy()
+    fresh = scale_texture(writable, 0.8125)
+    np.testing.assert_array_equal(fresh, first)  # same pixels either way
+    writable[:] = 0
+    assert scale_texture(writable, 0.8125).max() == 0  # no stale copy for a writable set
+    for k in range(infer._SCALED_MAX + 5):  # bounded
+        scale_texture(frozen, 0.3 + 0.01 * k)
+    assert len(infer._SCALED) <= infer._SCALED_MAX
+    # through the pipeline, a read-only texture gives exactly the writable one's result
+    grey, model = drawing(200, 260), local_model(head="tam")
+    a = hatch_canvas(model, grey, hint, frozen, seed=3)
+    b = hatch_canvas(model, grey, hint, TEX.copy(), seed=3)
+    np.testing.assert_array_equal(a.layer, b.layer)

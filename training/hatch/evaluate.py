@@ -206,7 +206,10 @@ def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, A
     canvases = {side: np.full((side, side), 255, np.uint8) for side in (256, 1024)}
     for side, canvas in canvases.items():
         cv2.circle(canvas, (side // 2, side * 540 // 1024), side * 260 // 1024, 0, 3)
-    tex = np.full((4, 256, 256), 255, np.uint8)
+    from daemon.hatch.ops import bundled_texture_set
+    from daemon.hatch.tam import TEXTURE_SETS
+
+    tex = bundled_texture_set(next(iter(TEXTURE_SETS)))  # the op's default, read-only
     out: dict[str, Any] = {"threads": threads}
     try:
         runners = [("torch", model)]
