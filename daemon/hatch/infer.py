@@ -360,8 +360,8 @@ def texture_window(
 
 
 def scale_texture(tex: np.ndarray, scale: float) -> np.ndarray:
-    """Texture sets are drawn for 256-pixel frames; a model trained on smaller frames saw
-    them scaled with the frame (as `training.hatch_data.synth.scale_textures` does)."""
+    """Texture sets are drawn for 256-pixel frames; smaller frames see them scaled with the
+    frame (the synthesis renders its sketches with this same function)."""
     if abs(scale - 1.0) < 1e-6:
         return tex
     h, w = tex.shape[1:]

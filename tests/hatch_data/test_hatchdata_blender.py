@@ -226,6 +226,20 @@ def test_hatchdata_variants_and_user_textures(tmp_path: Path) -> None:
     assert sk[~obj].min() < 128  # the background is hatched
 
 
+def test_hatchdata_fixed_light_for_every_pose(tmp_path: Path) -> None:
+    """`--light AZ,EL` (Fig. 4.8's POSE set): every pose gets that camera-relative light."""
+    out = tmp_path / "L"
+    argv = ["synth", "--subset", "1", "--scenes", "1", "--poses", "2", "--size", "64"]
+    assert main([*argv, "--light", "135,40", "--out", str(out), "--quiet"]) == 0
+    recs = _samples(out)
+    assert len(recs) == 2
+    for rec in recs:
+        light = json.loads((out / rec["path"] / "meta.json").read_text())["light"]
+        assert light["azimuth"] == pytest.approx(135.0) and light["elevation"] == pytest.approx(
+            40.0
+        )
+
+
 def test_hatchdata_gnomon_blender_matches_numpy(tmp_path: Path) -> None:
     lights = [(az, el) for az in range(0, 360, 60) for el in (25, 55)]  # 12 lights
     job = {

@@ -43,6 +43,40 @@ def test_hatchdata_invalid_pmf(capsys: pytest.CaptureFixture, tmp_path: Path) ->
     assert code == 2 and "sums to 6" in err
 
 
+@pytest.mark.parametrize(
+    ("light", "says"),
+    [("135", "AZIMUTH,ELEVATION"), ("135,95", "elevation"), ("nan,40", "azimuth"), ("a,b", "")],
+)
+def test_hatchdata_bad_fixed_light(
+    capsys: pytest.CaptureFixture, tmp_path: Path, light: str, says: str
+) -> None:
+    code, err = _run(capsys, "synth", "--subset", "1", "--out", str(tmp_path), "--light", light)
+    assert code == 2 and "--light" in err and says in err
+
+
+def test_hatchdata_progressive_study_commands() -> None:
+    """Fig. 4.8's five sets: one held-out folder each, the study's own seed, the cube-only
+    and fixed-light restrictions where the thesis has them."""
+    from training.hatch_data.progressive import STUDY_SEED, synth_commands
+
+    cmds = synth_commands("S", scenes=12, poses=2, size=96, workers=1)
+    assert [c[c.index("--out") + 1] for c in cmds] == [
+        "S/pose",
+        "S/pose_lit",
+        "S/pose_lit_shap",
+        "S/txr",
+        "S/all",
+    ]
+    for c in cmds:
+        assert c[c.index("--seed") + 1] == str(STUDY_SEED) != "0"
+        assert c[c.index("--test-fraction") + 1] == "1"
+    pose, pose_lit, shap, txr, every = cmds
+    assert "--light" in pose and "--light" not in pose_lit
+    assert "cube=1" in pose[pose.index("--pmf") + 1] and "--pmf" not in shap
+    assert "--texture" in shap and "--texture" not in txr
+    assert every[every.index("--subset") + 1] == "1-6" and every[every.index("--scenes") + 1] == "2"
+
+
 def test_hatchdata_wrong_texture_folder(capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
     (tmp_path / "tex").mkdir()
     (tmp_path / "tex" / "tone1.png").write_bytes(b"no")

@@ -84,3 +84,32 @@ def test_hatch_eval_shipped_variants_table_grid_and_ceiling(tmp_path: Path, monk
     grid = cv2.imread(str(out / "grid.png"))
     assert grid is not None and grid.shape[1] == 3 * (64 + 4)  # IN | DM | GT at 64²
     assert cv2.imread(str(out / "light_dm.png")) is not None
+
+
+def test_hatch_eval_progressive_study_table_and_grid(tmp_path: Path) -> None:
+    """Fig. 4.8: every model on each study set present, in the study's order; a clear error
+    when none is there."""
+    import shutil
+
+    import torch
+
+    from daemon.hatch.infer import HatchModel
+    from daemon.models.hatch_nets import HatchNetConfig, build_generator
+    from training.hatch.evaluate import EvalError, Evaluated, progressive_study
+
+    for folder in ("all", "pose"):  # two of the five, out of order on disk
+        shutil.copytree(FIXTURE, tmp_path / folder)
+    torch.manual_seed(0)
+    cfg = HatchNetConfig(variant="dm", ngf=8, depth=4, head="tam")
+    card = {"input_size": 64, "net": cfg.as_dict()}
+    results = [Evaluated(n, "t", HatchModel(build_generator(cfg), cfg, card)) for n in ("A", "B")]
+    text, grid = progressive_study(results, tmp_path, limit=3)
+    head, _, row_a, row_b = text.splitlines()
+    assert head == "| Model | POSE (n=3) | ALL (n=3) |"
+    assert row_a.startswith("| A | ") and row_b.startswith("| B | ") and row_a.count(" / ") == 4
+    assert set(results[0].metrics["progressive"]) == {"POSE", "ALL"}
+    assert results[1].metrics["progressive"]["ALL"]["heldout_samples"] == 3
+    # 2 samples per set under one header; a side label column, IN | A | B | GT
+    assert grid.shape == (28 + 2 * 2 * 68, 120 + 4 * 68, 3)
+    with pytest.raises(EvalError, match="synth-progressive"):
+        progressive_study(results, tmp_path / "nothing", limit=3)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from daemon.hatch.gnomon import render_gnomon
 from daemon.hatch import infer
+from daemon.hatch.gnomon import render_gnomon
 from daemon.hatch.infer import (
     Framing,
     HatchInputError,

@@ -146,6 +146,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--update-card", action="store_true", help="write metrics into the cards")
     p.add_argument("--curves", help="a run's metrics.jsonl: also plot its training curves")
     p.add_argument(
+        "--progressive",
+        metavar="DIR",
+        help="also score every model on Fig. 4.8's sets made by `dhi synth-progressive --out DIR`",
+    )
+    p.add_argument(
         "--texture-study",
         action="store_true",
         help="light consistency of the first model with every bundled texture set",

@@ -445,6 +445,54 @@ def subset_table(results: list[Evaluated]) -> str:
     return "\n".join(lines)
 
 
+def progressive_study(
+    results: list[Evaluated], root: Path, limit: int
+) -> tuple[str, np.ndarray | None]:
+    """Fig. 4.8 (thesis §4.7.1): every model on each set of `dhi synth-progressive` found
+    under `root`, in order of growing variety. Returns the Markdown table (PSNR / SSIM, and the
+    balanced tone accuracy where the model has a TAM head) and a grid: two samples per set,
+    IN | each model | GT, with the set's name on the left. Metrics go into each result."""
+    from training.hatch_data.progressive import STUDY
+
+    sets = [(f, t) for f, t, _ in STUDY if (root / f / "manifest.jsonl").exists()]
+    if not sets:
+        raise EvalError(f"no study sets under {root}: run `dhi synth-progressive --out {root}`")
+    size = results[0].model.size
+    cells: dict[str, list[str]] = {r.label: [] for r in results}
+    blocks = []
+    for folder, title in tqdm(sets, desc="progressive study", unit="set", leave=False):
+        data = Shad3sDataset(root / folder, "test", size, masks=False, tones=True)
+        if len(data) == 0:
+            raise EvalError(f"{root / folder} has no held-out samples")
+        preds = {}
+        for r in results:
+            m, preds[r.label], _ = heldout_metrics(r.model, data, limit)
+            m.pop("per_subset", None)
+            r.metrics.setdefault("progressive", {})[title] = m
+            tone = m.get("tone_accuracy", {}).get("balanced")
+            cells[r.label].append(
+                f"{m['psnr_db']:.2f} / {m['ssim']:.3f}"
+                + (f" / {tone:.2f}" if tone is not None else "")
+            )
+        grid = result_grid(data, results, preds, limit, rows=2)
+        blocks.append((title, min(limit, len(data)), grid))
+    n = {t: k for t, k, _ in blocks}
+    head = "| Model | " + " | ".join(f"{t} (n={n[t]})" for _, t in sets) + " |"
+    lines = [head, "|---|" + "---|" * len(sets)]
+    lines += [f"| {label} | " + " | ".join(c) + " |" for label, c in cells.items()]
+    # one grid: the first block keeps its column header; each set's rows get a side label
+    side = 120
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    parts = []
+    for k, (title, _, grid) in enumerate(blocks):
+        body = grid if k == 0 else grid[28:]
+        label = np.full((body.shape[0], side, 3), 255, np.uint8)
+        y = (body.shape[0] + (28 if k == 0 else 0)) // 2
+        cv2.putText(label, title, (4, y), font, 0.45 if len(title) < 12 else 0.36, (0, 0, 0), 1)
+        parts.append(np.concatenate([label, body], axis=1))
+    return "\n".join(lines), np.concatenate(parts, axis=0)
+
+
 def default_label(source: str, model: HatchModel) -> str:
     if source.endswith(":l1"):
         return "L1 U-Net"
@@ -529,6 +577,9 @@ def run_eval(ns: argparse.Namespace) -> int:
                 for k in ("mean_correlation", "mean_shadow_error_deg", "ground_truth_correlation")
             }
         results[0].metrics["light_consistency_by_texture"] = study
+    progressive = None
+    if getattr(ns, "progressive", None):
+        progressive = progressive_study(results, Path(ns.progressive), ns.limit)
     text = table(results, not_shipped)
     per = subset_table(results)
     if per:
@@ -539,6 +590,13 @@ def run_eval(ns: argparse.Namespace) -> int:
             "\n\nTone accuracy per true tone (held-out scenes, contour pixels left out): how "
             "often the most likely predicted tone is the one the target was drawn in:\n\n" + tones
         )
+    if progressive is not None:
+        text += (
+            "\n\nProgressive study (Fig. 4.8, thesis §4.7.1; `dhi synth-progressive`): PSNR (dB) "
+            "/ SSIM [/ balanced tone accuracy] on held-out sets of growing variety:\n\n"
+            + progressive[0]
+        )
+        cv2.imwrite(str(out / "progressive.png"), progressive[1])
     if not ns.no_light:
         text += "\n\nLight consistency per shape (probe: 8 azimuths, elevation 40°):\n\n"
         text += light_table(results, light_references())

@@ -64,6 +64,33 @@ def _positive(name: str, lo: int, hi: int):
     return conv
 
 
+def _light(text: str) -> tuple[float, float]:
+    """'AZ,EL' in degrees (daemon.hatch.light's convention) -> a checked fixed light."""
+    from daemon.hatch.light import check_angles
+
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError(f"give AZIMUTH,ELEVATION in degrees, e.g. 135,40; got {text!r}")
+        return check_angles(float(parts[0]), float(parts[1]))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def cmd_progressive(args: argparse.Namespace) -> int:
+    from daemon.cli import main
+    from training.hatch_data.progressive import synth_commands
+
+    for argv in synth_commands(args.out, args.scenes, args.poses, args.size, args.workers):
+        argv += ["--blender", args.blender] if args.blender else []
+        argv += ["--quiet"] if args.quiet else []
+        print(f"dhi {' '.join(argv)}", flush=True)
+        code = main(argv)
+        if code:
+            return code
+    return 0
+
+
 def cmd_synth(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -123,6 +150,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         first_scene=args.first_scene,
         work_dir=Path(args.work_dir) if args.work_dir else None,
+        light=args.light,
     )
     bar = tqdm(
         total=0, unit="sample", desc=f"synth shard {cfg.shard}/{cfg.shards}", disable=args.quiet
@@ -256,6 +284,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--pmf", help=f"primitive PMF over {','.join(PRIMITIVES)}: six values or name=value pairs"
     )
+    p.add_argument(
+        "--light",
+        type=_light,
+        metavar="AZ,EL",
+        help="one fixed camera-relative light for every pose (default: a random one per pose)",
+    )
     p.add_argument("--orientation-pmf", help=f"orientation PMF over {','.join(ORIENTATIONS)}")
     p.add_argument(
         "--symmetry-rate",
@@ -294,3 +328,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--cell", type=_positive("cell", 32, 512), default=128)
     q.add_argument("--seed", type=int, default=0)
     q.set_defaults(func=cmd_preview)
+
+    r = sub.add_parser(
+        "synth-progressive",
+        help="the five held-out sets of Fig. 4.8's progressive study (POSE ... ALL)",
+        description="Render POSE, POSE+LIT, POSE+LIT+SHAP, TXR and ALL (thesis §4.7.1) under "
+        "OUT, one folder each, every scene held out; then `dhi eval-hatch --progressive OUT`. "
+        "Resumable like `dhi synth`.",
+    )
+    r.add_argument("--out", required=True, help="study folder (created)")
+    r.add_argument("--scenes", type=_positive("scenes", 1, 10**5), default=16, help="per set")
+    r.add_argument("--poses", type=_positive("poses", 1, 4096), default=4, help="per scene")
+    r.add_argument("--size", type=_positive("size", 32, 2048), default=128)
+    r.add_argument("--workers", type=_positive("workers", 1, 256), default=1)
+    r.add_argument("--blender", help="Blender executable (default $DHI_BLENDER or blender on PATH)")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(func=cmd_progressive)

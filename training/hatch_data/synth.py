@@ -26,10 +26,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from blender_scripts.grammar import GrammarConfig, scene_rng
+from daemon.hatch.infer import TAM_REFERENCE_SIZE, scale_texture
 from daemon.hatch.tam import load_texture_set
 from daemon.imageio import save_png
 from training.hatch_data import manifest
@@ -69,18 +69,15 @@ class SynthConfig:
     line_px: float | None = None  # Freestyle thickness; default 1.5 px at 256²
     work_dir: Path | None = None  # scratch for Blender's passes (default: the system temp dir)
     first_scene: int = 0
+    light: tuple[float, float] | None = None  # (azimuth, elevation): fixed; None: random per pose
 
 
-TAM_REFERENCE_SIZE = 256
-
-
-def scale_textures(tex: np.ndarray, scale: float) -> np.ndarray:
-    if abs(scale - 1.0) < 1e-6:
-        return tex
-    h, w = tex.shape[1:]
-    size = (max(8, round(w * scale)), max(8, round(h * scale)))
-    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC
-    return np.stack([cv2.resize(t, size, interpolation=interp) for t in tex])
+def pose_config(light: tuple[float, float] | None) -> dict[str, Any]:
+    """The Blender job's PoseConfig fields: a fixed light is a range of one value."""
+    if light is None:
+        return {}
+    az, el = light
+    return {"light_azimuth_deg": [az, az], "light_elevation_deg": [el, el]}
 
 
 def scene_seed(seed: int, subset: int, scene: int) -> int:
@@ -167,8 +164,7 @@ class Writer:
         # size relative to the object (recorded in meta.json as texture.scale).
         self.texture_scale = cfg.size / TAM_REFERENCE_SIZE
         self.textures = {
-            name: scale_textures(load_texture_set(name), self.texture_scale)
-            for name in cfg.textures
+            name: scale_texture(load_texture_set(name), self.texture_scale) for name in cfg.textures
         }
         self.shard_manifest = manifest.shard_manifest(cfg.out, cfg.shard, cfg.shards)
         self.shard_manifest.parent.mkdir(parents=True, exist_ok=True)
@@ -395,7 +391,7 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
                 "samples": cfg.samples,
                 "line_px": line_px,
                 "max_attempts": cfg.max_attempts,
-                "pose": {},
+                "pose": pose_config(cfg.light),
                 "scenes": chunk,
                 "threads": 1,
             }
