@@ -367,7 +367,7 @@ def scale_texture(tex: np.ndarray, scale: float) -> np.ndarray:
     h, w = tex.shape[1:]
     size = (max(8, round(w * scale)), max(8, round(h * scale)))
     frozen = not tex.flags.writeable and tex.base is None
-    if not frozen:
+    if not frozen or tex.dtype.itemsize * tex.shape[0] * size[0] * size[1] > _SCALED_BYTES // 4:
         return _resize_texture(tex, size, scale < 1)
     key = (id(tex), size)
     with _SCALED_LOCK:
@@ -376,16 +376,17 @@ def scale_texture(tex: np.ndarray, scale: float) -> np.ndarray:
             hit = (tex, _resize_texture(tex, size, scale < 1))
             hit[1].setflags(write=False)
             _SCALED[key] = hit
-            while len(_SCALED) > _SCALED_MAX:
-                _SCALED.pop(next(iter(_SCALED)))
+            while sum(v.nbytes for _, v in _SCALED.values()) > _SCALED_BYTES:
+                _SCALED.pop(next(iter(_SCALED)))  # the oldest first
     return hit[1]
 
 
 # Rescaled copies of read-only texture sets (the daemon's bundled ones), by (id, size): a
 # non-integer area resize of a set costs ~2 ms, a tenth of a 256² hatch, and every request
 # on the same drawing needs the same one. Each entry holds its source, so the id stays valid.
+# Bounded in bytes, since `texture_scale` (up to 16) makes copies of up to 64 MB.
 _SCALED: dict[tuple[int, tuple[int, int]], tuple[np.ndarray, np.ndarray]] = {}
-_SCALED_MAX = 32
+_SCALED_BYTES = 48 << 20
 _SCALED_LOCK = threading.Lock()
 
 

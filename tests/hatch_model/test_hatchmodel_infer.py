@@ -155,9 +155,13 @@ def test_hatchmodel_rescaled_read_only_textures_are_reused_and_identical() -> No
     np.testing.assert_array_equal(fresh, first)  # same pixels either way
     writable[:] = 0
     assert scale_texture(writable, 0.8125).max() == 0  # no stale copy for a writable set
-    for k in range(infer._SCALED_MAX + 5):  # bounded
-        scale_texture(frozen, 0.3 + 0.01 * k)
-    assert len(infer._SCALED) <= infer._SCALED_MAX
+    big = np.zeros((4, 512, 512), np.uint8)
+    big.setflags(write=False)
+    for k in range(40):  # bounded in bytes; a copy above a quarter of the budget is not kept
+        scale_texture(big, 1.5 + 0.05 * k)
+    assert 0 < sum(v.nbytes for _, v in infer._SCALED.values()) <= infer._SCALED_BYTES
+    scale_texture(big, 8.0)
+    assert not any(v.shape[1] == 4096 for _, v in infer._SCALED.values())
     # through the pipeline, a read-only texture gives exactly the writable one's result
     grey, model = drawing(200, 260), local_model(head="tam")
     a = hatch_canvas(model, grey, hint, frozen, seed=3)
