@@ -445,9 +445,7 @@ def subset_table(results: list[Evaluated]) -> str:
     return "\n".join(lines)
 
 
-def progressive_study(
-    results: list[Evaluated], root: Path, limit: int
-) -> tuple[str, np.ndarray]:
+def progressive_study(results: list[Evaluated], root: Path, limit: int) -> tuple[str, np.ndarray]:
     """Fig. 4.8 (thesis §4.7.1): every model on each set of `dhi synth-progressive` found
     under `root`, in order of growing variety. Returns the Markdown table (PSNR / SSIM, and the
     balanced tone accuracy where the model has a TAM head) and a grid: two samples per set,
