@@ -211,10 +211,9 @@ def end_to_end(models: list[tuple[str, HatchModel]], repeats: int) -> dict:
     same drawing re-hatched under a new light each call: the gnomon is rendered every time
     (the op caches it per light), the texture set's rescaled copy is reused. "cold" rows also
     forget that copy each call, as the first request on a new drawing size pays it."""
-    from daemon.hatch.ops import bundled_texture_set
-    from daemon.hatch.tam import TEXTURE_SETS
+    from daemon.hatch.ops import default_texture_set
 
-    tex = bundled_texture_set(next(iter(TEXTURE_SETS)))
+    tex = default_texture_set()  # read-only, as the daemon holds it
     out = {}
     for side in (256, 512, 1024):
         canvas = np.full((side, side), 255, np.uint8)

@@ -228,6 +228,13 @@ def resolve_texture(job: Job) -> tuple[np.ndarray, str]:
         raise BadInput(f'texture set "{name}" cannot be loaded: {exc}') from None
 
 
+def default_texture_set() -> np.ndarray:
+    """The set a `hatch` request without `texture` gets: the catalogue's first."""
+    from daemon.hatch import tam
+
+    return bundled_texture_set(next(iter(tam.TEXTURE_SETS)))
+
+
 @functools.lru_cache(maxsize=16)
 def bundled_texture_set(name: str) -> np.ndarray:
     """A bundled set, decoded once: its four PNGs cost about a third of a 256² hatch.

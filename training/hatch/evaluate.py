@@ -206,10 +206,9 @@ def cpu_times(model: HatchModel, threads: int, repeats: int = 15) -> dict[str, A
     canvases = {side: np.full((side, side), 255, np.uint8) for side in (256, 1024)}
     for side, canvas in canvases.items():
         cv2.circle(canvas, (side // 2, side * 540 // 1024), side * 260 // 1024, 0, 3)
-    from daemon.hatch.ops import bundled_texture_set
-    from daemon.hatch.tam import TEXTURE_SETS
+    from daemon.hatch.ops import default_texture_set
 
-    tex = bundled_texture_set(next(iter(TEXTURE_SETS)))  # the op's default, read-only
+    tex = default_texture_set()  # read-only, as the daemon holds it
     out: dict[str, Any] = {"threads": threads}
     try:
         runners = [("torch", model)]
