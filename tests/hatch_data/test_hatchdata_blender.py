@@ -238,6 +238,13 @@ def test_hatchdata_fixed_light_for_every_pose(tmp_path: Path) -> None:
         assert light["azimuth"] == pytest.approx(135.0) and light["elevation"] == pytest.approx(
             40.0
         )
+    # A rerun into the folder with another light would resume and mix two lights: refused,
+    # and nothing is rendered or lost; more poses with the same light extend it.
+    assert main([*argv, "--light", "45,40", "--out", str(out), "--quiet"]) == 4
+    assert len(_samples(out)) == 2
+    more = [a if a != "2" else "3" for a in argv]
+    assert main([*more, "--light", "135,40", "--out", str(out), "--quiet"]) == 0
+    assert len(_samples(out)) == 3
 
 
 def test_hatchdata_gnomon_blender_matches_numpy(tmp_path: Path) -> None:

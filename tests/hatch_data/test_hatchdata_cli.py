@@ -159,3 +159,28 @@ def test_hatchdata_preview_bad_dir(capsys: pytest.CaptureFixture, tmp_path: Path
     assert code == 2 and "not a folder" in err
     code, err = _run(capsys, "synth-preview", str(tmp_path))
     assert code == 2 and "dhi synth" in err
+
+
+def test_hatchdata_rerun_with_other_settings_is_refused(tmp_path: Path) -> None:
+    """A rerun resumes by sample id, so changing what a sample looks like would silently mix
+    two datasets in one folder: the first run records its settings, a changed rerun is
+    refused with the difference, and growing the run (scenes, poses, shards) is allowed."""
+    import json
+
+    from training.hatch_data.synth import RUN_CONFIG, SynthConfig, SynthError, check_run_config
+
+    def cfg(**kw: object) -> SynthConfig:
+        base = {"out": tmp_path, "subsets": [1, 2], "scenes": 4, "poses": 2, "textures": ["a"]}
+        return SynthConfig(**{**base, **kw})  # type: ignore[arg-type]
+
+    check_run_config(cfg(light=(135.0, 40.0)))
+    recorded = json.loads((tmp_path / RUN_CONFIG).read_text())
+    assert recorded["light"] == [135.0, 40.0] and recorded["line_px"] == 1.5
+    check_run_config(cfg(light=(135.0, 40.0), scenes=40, poses=8, subsets=[1, 2, 3], workers=2))
+    with pytest.raises(SynthError, match=r"light: \[135.0, 40.0\] there, None now"):
+        check_run_config(cfg())
+    with pytest.raises(SynthError, match="seed: 0 there, 3 now.*new --out"):
+        check_run_config(cfg(light=(135.0, 40.0), seed=3))
+    (tmp_path / RUN_CONFIG).write_text("{torn")
+    with pytest.raises(SynthError, match="unreadable"):
+        check_run_config(cfg(light=(135.0, 40.0)))

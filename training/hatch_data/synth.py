@@ -72,6 +72,69 @@ class SynthConfig:
     light: tuple[float, float] | None = None  # (azimuth, elevation): fixed; None: random per pose
 
 
+# What decides a sample's pixels. A rerun into the same folder must keep these (it resumes);
+# how many scenes, poses and subsets, the sharding, workers and scratch may change.
+RUN_CONFIG = "synth_config.json"
+CONTENT_SETTINGS = (
+    "size",
+    "samples",
+    "seed",
+    "textures",
+    "background",
+    "shadows",
+    "grammar",
+    "test_fraction",
+    "max_attempts",
+    "line_px",
+    "light",
+)
+
+
+def resolved_line_px(cfg: SynthConfig) -> float:
+    return cfg.line_px if cfg.line_px is not None else max(1.0, 1.5 * cfg.size / 256)
+
+
+def content_settings(cfg: SynthConfig) -> dict[str, Any]:
+    """The settings a dataset folder records, as JSON values (tuples become lists)."""
+    values = {k: getattr(cfg, k) for k in CONTENT_SETTINGS}
+    values["line_px"] = resolved_line_px(cfg)
+    # A folder by its absolute path, so a rerun from another working directory still matches.
+    values["textures"] = [
+        str(Path(t).resolve()) if Path(t).is_dir() else str(t) for t in cfg.textures
+    ]
+    values["postprocess_version"] = POSTPROCESS_VERSION
+    return json.loads(json.dumps(values))
+
+
+def check_run_config(cfg: SynthConfig) -> None:
+    """Record the folder's settings on its first run; refuse a rerun that would change them,
+    since resuming skips finished samples and would silently mix two kinds of data."""
+    path = cfg.out / RUN_CONFIG
+    want = content_settings(cfg)
+    if not path.exists():
+        tmp = cfg.out / f".{RUN_CONFIG}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps(want, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+        return
+    try:
+        have = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(have, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as exc:
+        raise SynthError(
+            f"{path} is unreadable ({exc}); it records the settings of the samples in "
+            f"{cfg.out}. Restore it, or render into a new --out"
+        ) from None
+    changed = [k for k in sorted(set(want) | set(have)) if want.get(k) != have.get(k)]
+    if changed:
+        diff = "; ".join(f"{k}: {have.get(k)!r} there, {want.get(k)!r} now" for k in changed)
+        raise SynthError(
+            f"{cfg.out} holds samples rendered with other settings ({diff}). A rerun resumes "
+            f"and would mix them: give the folder's settings again (see {path}), or render "
+            "into a new --out"
+        )
+
+
 def pose_config(light: tuple[float, float] | None) -> dict[str, Any]:
     """The Blender job's PoseConfig fields: a fixed light is a range of one value."""
     if light is None:
@@ -357,6 +420,7 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
     """Render every pending sample of this shard; returns counts and per-stage timings."""
     check_writable(cfg.out)
     GrammarConfig(max_solids=max(cfg.subsets), **cfg.grammar)  # validate before Blender starts
+    check_run_config(cfg)
     writer = Writer(cfg, blender)
     repaired = writer.repair()
     # Blender's EXR passes go to local scratch, not the dataset disk (which may be shared or full).
@@ -382,7 +446,7 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
     jobdir = work
     events: queue.Queue = queue.Queue()
     procs: list[subprocess.Popen] = []
-    line_px = cfg.line_px if cfg.line_px is not None else max(1.0, 1.5 * cfg.size / 256)
+    line_px = resolved_line_px(cfg)
     failed_scenes: list[str] = []
     try:
         for w, chunk in enumerate(chunks):
