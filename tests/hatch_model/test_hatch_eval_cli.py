@@ -113,3 +113,24 @@ def test_hatch_eval_progressive_study_table_and_grid(tmp_path: Path) -> None:
     assert grid.shape == (28 + 2 * 2 * 68, 120 + 4 * 68, 3)
     with pytest.raises(EvalError, match="synth-progressive"):
         progressive_study(results, tmp_path / "nothing", limit=3)
+
+
+def test_hatch_eval_training_curves_of_gan_and_l1_only_runs(tmp_path: Path) -> None:
+    """`--curves`: a GAN run gets a second panel for its adversarial terms; an L1-only run
+    (the same-size baseline) has none, so its plot is one panel, not an empty second one."""
+    from training.hatch.evaluate import plot_curves
+
+    def run(name: str, gan: bool) -> Path:
+        rows = []
+        for i in range(1, 40):
+            row = {"iter": i, "stage_max_solids": 1 + i // 10, "l1/l1": 1.0 / i}
+            if gan:
+                row |= {"gan/l1": 1.2 / i, "gan/d": 0.5, "gan/g_adv": 0.7}
+            rows.append(json.dumps(row))
+        path = tmp_path / f"{name}.jsonl"
+        path.write_text("\n".join(rows) + "\n")
+        return plot_curves(path, tmp_path / f"{name}.png")
+
+    gan, l1 = (cv2.imread(str(run(n, g))) for n, g in (("gan", True), ("l1", False)))
+    assert gan is not None and l1 is not None
+    assert gan.shape[1] > 1.5 * l1.shape[1]  # two panels against one

@@ -252,3 +252,34 @@ def test_hatchmodel_sigterm_stops_after_an_iteration_and_the_run_resumes(tmp_pat
     assert again.returncode == 0, again.stderr
     assert f"resumed {out / 'ckpt_last.pt'} at iteration {done}" in again.stderr
     assert json.loads(metrics.read_text().splitlines()[-1])["iter"] == done + 2
+
+
+@pytest.mark.slow  # two real processes under torchrun (gloo): the ddp.toml code path on a CPU
+def test_hatchmodel_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    config = tmp_path / "tiny-ddp.toml"
+    config.write_text(
+        f'data = "{FIXTURE}"\nsize = 64\nbatch = 2\niterations = 3\nlog_every = 1\n'
+        'sample_every = 0\nckpt_every = 0\nckpt_minutes = 60\nthreads = 1\ndevice = "cpu"\n'
+        '[model]\nvariant = "sp"\nngf = 8\nndf = 8\ndepth = 4\n'
+    )
+    out = tmp_path / "run"
+    torchrun = Path(sys.executable).with_name("torchrun")
+    cmd = [str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "training.hatch.train"]
+    proc = subprocess.run(
+        [*cmd, "--config", str(config), "--out", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ckpt = torch.load(out / "ckpt_last.pt", map_location="cpu", weights_only=False)
+    assert ckpt["iteration"] == 3
+    # Rank 0 alone logs and saves; the weights it saved are plain (no DDP "module." prefix).
+    logged = [json.loads(x)["iter"] for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert logged == sorted(set(logged)) and logged[-1] == 3
+    assert not any(k.startswith("module.") for k in ckpt["runs"]["gan"]["gen"])

@@ -405,7 +405,12 @@ def plot_curves(metrics: Path, out: Path) -> Path:
 
     rows = [json.loads(x) for x in metrics.read_text().splitlines() if x.strip()]
     it = [r["iter"] for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.4))
+    adversarial = [
+        (k, n) for k, n in (("gan/d", "D loss"), ("gan/g_adv", "G adversarial")) if k in rows[0]
+    ]
+    # An L1-only run has no adversarial terms: one panel, not an empty second one.
+    fig, axes = plt.subplots(1, 2 if adversarial else 1, figsize=(10 if adversarial else 5.5, 3.4))
+    a, b = (axes[0], axes[1]) if adversarial else (axes, None)
     for key, name in (("gan/l1", "L1 + GAN run: L1"), ("l1/l1", "L1-only U-Net: L1")):
         if key in rows[0]:
             a.plot(it, [r[key] for r in rows], label=name)
@@ -416,11 +421,11 @@ def plot_curves(metrics: Path, out: Path) -> Path:
     ax2.step(it, [r["stage_max_solids"] for r in rows], color="grey", alpha=0.4, where="post")
     ax2.set_ylabel("curriculum: max solids")
     ax2.set_ylim(0.5, 6.5)
-    for key, name in (("gan/d", "D loss"), ("gan/g_adv", "G adversarial")):
-        if key in rows[0]:
+    if b is not None:
+        for key, name in adversarial:
             b.plot(it, [r[key] for r in rows], label=name)
-    b.set_xlabel("iteration")
-    b.legend()
+        b.set_xlabel("iteration")
+        b.legend()
     fig.tight_layout()
     fig.savefig(out, dpi=90)
     plt.close(fig)
