@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -218,7 +219,6 @@ def test_hatchmodel_config_errors_are_specific(tmp_path: Path) -> None:
 def test_hatchmodel_sigterm_stops_after_an_iteration_and_the_run_resumes(tmp_path: Path) -> None:
     import signal
     import subprocess
-    import sys
     import time
 
     config = tmp_path / "tiny.toml"
@@ -258,7 +258,6 @@ def test_hatchmodel_sigterm_stops_after_an_iteration_and_the_run_resumes(tmp_pat
 def test_hatchmodel_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> None:
     import os
     import subprocess
-    import sys
 
     config = tmp_path / "tiny-ddp.toml"
     config.write_text(
@@ -283,3 +282,37 @@ def test_hatchmodel_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> No
     logged = [json.loads(x)["iter"] for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert logged == sorted(set(logged)) and logged[-1] == 3
     assert not any(k.startswith("module.") for k in ckpt["runs"]["gan"]["gen"])
+
+
+@pytest.mark.slow  # the single-GPU recipe's config and script, on a machine without a GPU
+def test_hatchmodel_gpu_config_on_a_cpu(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """No GPU here: the gpu config and `train_gpu.sh` say so and what to do; the same config
+    with `--device cpu` trains (GAN and its L1 twin, channels-last, batch 16) and resumes."""
+    import os
+    import subprocess
+
+    from daemon.cli import main
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA GPU is visible: this test is about a machine without one")
+    argv = ["train-hatch", "--config", "gpu", "--data", str(FIXTURE), "--no-progress"]
+    out = tmp_path / "run"
+    assert main([*argv, "--out", str(out)]) == 2
+    assert "no CUDA GPU is visible" in capsys.readouterr().err
+    cmd = [*argv, "--device", "cpu", "--threads", "1", "--out", str(out)]
+    assert main([*cmd, "--iterations", "2"]) == 0
+    ckpt = torch.load(out / "ckpt_last.pt", map_location="cpu", weights_only=False)
+    assert ckpt["iteration"] == 2 and set(ckpt["runs"]) == {"gan", "l1"}
+    assert ckpt["config"]["batch"] == 16
+    assert main([*cmd, "--iterations", "3"]) == 0
+    assert torch.load(out / "ckpt_last.pt", weights_only=False)["iteration"] == 3
+
+    root = Path(__file__).resolve().parents[2]
+    script = subprocess.run(
+        ["bash", str(root / "training/hatch/train_gpu.sh"), str(FIXTURE), str(tmp_path / "g")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PY": sys.executable},
+    )
+    assert script.returncode == 2 and "use --config cpu" in script.stderr

@@ -24,6 +24,7 @@ def _overrides(ns: argparse.Namespace) -> dict:
         "batch",
         "size",
         "threads",
+        "device",
         "gan_mode",
         "lambda_tone",
     )
@@ -63,6 +64,11 @@ def train_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=int)
     p.add_argument("--size", type=int)
     p.add_argument("--threads", type=int)
+    p.add_argument(
+        "--device",
+        choices=["auto", "cpu", "cuda"],
+        help="override the config's device (e.g. try the gpu config on a CPU: --device cpu)",
+    )
     p.add_argument(
         "--lambda-tone",
         type=float,
