@@ -173,9 +173,13 @@ def test_hatchdata_rerun_with_other_settings_is_refused(tmp_path: Path) -> None:
         base = {"out": tmp_path, "subsets": [1, 2], "scenes": 4, "poses": 2, "textures": ["a"]}
         return SynthConfig(**{**base, **kw})  # type: ignore[arg-type]
 
-    check_run_config(cfg(light=(135.0, 40.0)))
+    check_run_config(cfg(light=(45.0, 40.0)))
+    check_run_config(cfg(light=(135.0, 40.0)))  # no sample finished yet: settings may change
     recorded = json.loads((tmp_path / RUN_CONFIG).read_text())
     assert recorded["light"] == [135.0, 40.0] and recorded["line_px"] == 1.5
+    sample = tmp_path / "s1" / "00000" / "p000"
+    sample.mkdir(parents=True)
+    (sample / "meta.json").write_text("{}")
     check_run_config(cfg(light=(135.0, 40.0), scenes=40, poses=8, subsets=[1, 2, 3], workers=2))
     with pytest.raises(SynthError, match=r"light: \[135.0, 40.0\] there, None now"):
         check_run_config(cfg())

@@ -111,7 +111,8 @@ def check_run_config(cfg: SynthConfig) -> None:
     since resuming skips finished samples and would silently mix two kinds of data."""
     path = cfg.out / RUN_CONFIG
     want = content_settings(cfg)
-    if not path.exists():
+    # A folder with no finished sample yet (a run stopped before its first) takes new settings.
+    if not path.exists() or next(cfg.out.glob("s[0-9]/*/p*/meta.json"), None) is None:
         tmp = cfg.out / f".{RUN_CONFIG}.{os.getpid()}.tmp"
         tmp.write_text(json.dumps(want, indent=1, sort_keys=True) + "\n", encoding="utf-8")
         os.replace(tmp, path)
