@@ -188,3 +188,33 @@ def test_hatchdata_rerun_with_other_settings_is_refused(tmp_path: Path) -> None:
     (tmp_path / RUN_CONFIG).write_text("{torn")
     with pytest.raises(SynthError, match="unreadable"):
         check_run_config(cfg(light=(135.0, 40.0)))
+
+
+def test_hatchdata_manifest_merge_on_a_full_disk(tmp_path: Path, monkeypatch) -> None:
+    """A full disk while rewriting manifest.jsonl: a clear DiskFull (what to do, and that
+    manifest.d/ still lists every sample), the old manifest kept whole, no temp file left."""
+    import errno
+    import json
+
+    from training.hatch_data import manifest
+    from training.hatch_data.blender import Blender
+    from training.hatch_data.synth import DiskFull, SynthConfig, Writer
+
+    cfg = SynthConfig(out=tmp_path, subsets=[1], scenes=1, poses=1)
+    writer = Writer(cfg, Blender("blender", (3, 4, 1)))
+    (tmp_path / manifest.MANIFEST).write_text('{"id": "old"}\n')
+    real_open = Path.open
+
+    def full(self: Path, mode: str = "r", *a, **kw):  # noqa: ANN001, ANN202 - Path.open's shape
+        if "w" in mode and self.name.endswith(".tmp"):
+            f = real_open(self, mode, *a, **kw)
+            f.close()  # the file is created, then the disk runs out while it is written
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_open(self, mode, *a, **kw)
+
+    monkeypatch.setattr(Path, "open", full)
+    with pytest.raises(DiskFull, match=r"full.*manifest\.d/.*rerun"):
+        writer.merge(finished=False)
+    monkeypatch.undo()
+    assert json.loads((tmp_path / manifest.MANIFEST).read_text()) == {"id": "old"}
+    assert not list(tmp_path.glob(".*.tmp"))

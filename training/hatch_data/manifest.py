@@ -66,10 +66,14 @@ def merge(root: Path) -> int:
             if (root / rec["path"] / "meta.json").exists():
                 records[rec["id"]] = rec
     tmp = root / f".{MANIFEST}.{os.getpid()}.tmp"
-    with tmp.open("w", encoding="utf-8") as f:
-        for key in sorted(records):
-            f.write(json.dumps(records[key], sort_keys=True) + "\n")
-    os.replace(tmp, root / MANIFEST)
+    try:
+        with tmp.open("w", encoding="utf-8") as f:
+            for key in sorted(records):
+                f.write(json.dumps(records[key], sort_keys=True) + "\n")
+        os.replace(tmp, root / MANIFEST)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a full disk: leave the old manifest, not a torn copy
+        raise
     return len(records)
 
 

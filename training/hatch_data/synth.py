@@ -401,8 +401,17 @@ class Writer:
 
     def merge(self, finished: bool) -> int:
         self._last_merge = time.monotonic()
-        count = manifest.merge(self.cfg.out)
-        manifest.write_status(self.cfg.out, count, finished)
+        try:
+            count = manifest.merge(self.cfg.out)
+            manifest.write_status(self.cfg.out, count, finished)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            raise DiskFull(
+                f"the disk holding {self.cfg.out} is full: manifest.jsonl could not be rewritten "
+                "(manifest.d/ still lists every finished sample). Free some space and rerun the "
+                "same command, or `dhi synth --merge --out DIR`"
+            ) from None
         return count
 
 
@@ -502,7 +511,10 @@ def run(cfg: SynthConfig, blender: Blender, progress: Any = None) -> dict[str, A
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-        count = writer.merge(finished=False)
+        # Best effort: manifest.d/ already lists every finished sample, and a merge that fails
+        # on a full disk must not hide why the run stopped (the last merge below says so).
+        with contextlib.suppress(DiskFull):
+            writer.merge(finished=False)
     # Scenes whose every composite was degenerate stay pending; they do not block "finished".
     finished = all(sc["key"] in failed_scenes for sc in plan(cfg, work).scenes)
     shutil.rmtree(work, ignore_errors=True)  # kept above on errors: the worker logs are there
