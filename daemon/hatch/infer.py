@@ -604,9 +604,14 @@ def finish_canvas(model: HatchModel, p: Prepared, out: dict[str, np.ndarray]) ->
         return canvas
 
     if "tones" in out:
-        scale = p.texture_scale or frame.side / TAM_REFERENCE_SIZE
-        if not 0.05 <= scale <= 16:
-            raise HatchInputError(f"texture_scale must be in [0.05, 16], got {scale}")
+        if p.texture_scale is None:
+            # Strokes keep their size relative to the object, within the range a caller may
+            # ask for: a drawing a few pixels across must not fail on an option it never set.
+            scale = min(max(frame.side / TAM_REFERENCE_SIZE, 0.05), 16.0)
+        elif 0.05 <= p.texture_scale <= 16:
+            scale = p.texture_scale
+        else:
+            raise HatchInputError(f"texture_scale must be in [0.05, 16], got {p.texture_scale}")
         alpha = render_tones(
             out["tones"], frame, (h, w), scale_texture(p.full_texture, scale), p.rng
         )

@@ -56,6 +56,18 @@ def test_hatchmodel_layer_is_exactly_canvas_size(shape: tuple[int, int], head: s
     assert (res.layer[:, :, :3] == 0).all()  # black ink; alpha carries the hatching
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (3, 3), (64, 64)])
+def test_hatchmodel_a_drawing_of_one_dark_pixel_is_hatched(shape: tuple[int, int]) -> None:
+    """A frame a few pixels across puts the default texture scale below its range: it is
+    clipped, not an error about `texture_scale`, which the caller never set."""
+    grey = np.full(shape, 255, np.uint8)
+    grey[shape[0] // 2, shape[1] // 2] = 0
+    res = hatch_canvas(local_model(head="tam"), grey, hint, TEX, seed=1)
+    assert res.layer.shape == (*shape, 4) and res.info["empty"] is False
+    with pytest.raises(HatchInputError, match="texture_scale must be in"):
+        hatch_canvas(local_model(head="tam"), grey, hint, TEX, seed=1, texture_scale=0.01)
+
+
 def test_hatchmodel_empty_canvas_gives_empty_layer() -> None:
     res = hatch_canvas(local_model(), np.full((50, 70), 255, np.uint8), hint, TEX)
     assert res.info["empty"] is True
