@@ -95,11 +95,14 @@ def hatch_file(ns: argparse.Namespace, src: Path, dst: Path, extra: dict, tex_bu
     buffers = [("image", image), *tex_buffers]
     result, out = run_daemon(ns, args, buffers) if ns.daemon else run_local(args, buffers)
     layer = np.asarray(out["layer"])
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    save_png(dst, layer)
-    if ns.composite:
-        comp = composite(to_gray_on_white(image), layer)
-        save_png(dst.with_name(dst.stem + "-composite.png"), comp[:, :, None])
+    try:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        save_png(dst, layer)
+        if ns.composite:
+            comp = composite(to_gray_on_white(image), layer)
+            save_png(dst.with_name(dst.stem + "-composite.png"), comp[:, :, None])
+    except OSError as exc:
+        raise CliError(f"cannot write {dst}: {exc.strerror or exc}; choose another -o") from None
     return "empty canvas, nothing to hatch" if result.get("empty") else f"{result['ms']} ms"
 
 

@@ -172,6 +172,12 @@ def test_hatchmodel_cli_bad_inputs(tmp_path: Path, capsys) -> None:
     assert rc == 2 and "texture folder" in capsys.readouterr().err
     rc = main(["hatch", str(tmp_path / "nope.png"), "--light", "10,20", "-o", "x.png"])
     assert rc == 2 and "no such file" in capsys.readouterr().err
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    rc = main(["hatch", str(src), "--light", "10,20", "-o", str(blocker / "o.png")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot write" in err and "choose another -o" in err
+    assert "Traceback" not in err
 
 
 @needs_weights

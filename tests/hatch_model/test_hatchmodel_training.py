@@ -316,3 +316,25 @@ def test_hatchmodel_gpu_config_on_a_cpu(tmp_path: Path, capsys: pytest.CaptureFi
         env={**os.environ, "PY": sys.executable},
     )
     assert script.returncode == 2 and "use --config cpu" in script.stderr
+
+
+def test_hatchmodel_corrupt_checkpoints_get_clear_errors(tmp_path: Path, capsys) -> None:
+    """A corrupt or foreign checkpoint: resuming, evaluating and exporting each say which file
+    and what to do, with no traceback (a real torch file that is no checkpoint too)."""
+    from daemon.cli import main
+
+    bad = tmp_path / "run" / "ckpt_last.pt"
+    bad.parent.mkdir()
+    bad.write_bytes(b"\x80not a pickle at all" * 50)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(2)}, foreign)
+    train = ["train-hatch", "--config", "cpu", "--data", str(FIXTURE), "--iterations", "1"]
+    assert main([*train, "--out", str(bad.parent), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "is corrupt or not a checkpoint" in err and "--restart" in err
+    for path, needle in ((bad, "corrupt or not a checkpoint"), (foreign, "not a DHI hatching")):
+        assert main(["eval-hatch", "--model", f"{path}:gan", "--out", str(tmp_path / "e")]) == 2
+        assert needle in capsys.readouterr().err
+        assert main(["export-hatch", str(path), "--name", "x"]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and "Traceback" not in err

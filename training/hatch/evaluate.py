@@ -58,11 +58,14 @@ def load_model(source: str) -> HatchModel:
     """A shipped weights name (hatch_dm) or CHECKPOINT[:RUN] (RUN: gan | l1)."""
     path, _, run = source.partition(":") if source.endswith((":gan", ":l1")) else (source, "", "")
     if path.endswith(".pt") or Path(path).is_file():
-        from training.hatch.train import generator_state
+        from training.hatch.train import CheckpointError, generator_state
 
         if not Path(path).exists():
             raise EvalError(f"checkpoint {path} does not exist")
-        state, net, meta = generator_state(Path(path), run or "gan")
+        try:
+            state, net, meta = generator_state(Path(path), run or "gan")
+        except (CheckpointError, KeyError) as exc:
+            raise EvalError(str(exc).strip('"')) from None
         card = {"net": net.as_dict(), "input_size": meta["config"]["size"]}
         return HatchModel.from_state(state, card)
     from daemon.weights import WeightsError, load_state

@@ -304,7 +304,11 @@ class Trainer:
         return path
 
     def resume(self, path: Path) -> None:
-        ck = torch.load(path, map_location=self.device, weights_only=False)
+        ck = load_checkpoint(
+            path,
+            self.device,
+            hint="restore it, or rerun with --restart to train from scratch into this folder",
+        )
         if ck["net"] != self.net_cfg.as_dict():
             raise RuntimeError(
                 f"{path} was trained with model {ck['net']}, not {self.net_cfg.as_dict()}; "
@@ -457,9 +461,35 @@ def stop_requests() -> Iterator[list[signal.Signals]]:
             signal.signal(s, handler)
 
 
+class CheckpointError(RuntimeError):
+    """A training checkpoint that cannot be read; the message says what to do."""
+
+
+CHECKPOINT_KEYS = ("config", "net", "iteration", "elapsed", "runs")
+
+
+def load_checkpoint(path: Path, map_location: str | torch.device = "cpu", hint: str = "") -> dict:
+    """A training checkpoint (our own files: full pickles, as they hold the RNG states), or a
+    CheckpointError that names the file and what to do instead of the unpickler's traceback."""
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any failure to read it means a bad file
+        raise CheckpointError(
+            f"{path} is corrupt or not a checkpoint ({type(exc).__name__}: {exc})"
+            + (f"; {hint}" if hint else "")
+        ) from None
+    missing = [k for k in CHECKPOINT_KEYS if not isinstance(ck, dict) or k not in ck]
+    if missing:
+        raise CheckpointError(
+            f"{path} is not a DHI hatching checkpoint (no {', '.join(missing)})"
+            + (f"; {hint}" if hint else "")
+        )
+    return ck
+
+
 def generator_state(ckpt_path: Path, run: str = "gan") -> tuple[dict, HatchNetConfig, dict]:
     """(generator state_dict, net config, checkpoint meta) from a training checkpoint."""
-    ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    ck = load_checkpoint(ckpt_path, hint="give the ckpt_last.pt of a `dhi train-hatch` run")
     if run not in ck["runs"]:
         raise KeyError(f"{ckpt_path} has runs {sorted(ck['runs'])}, not {run!r}")
     meta = {k: ck[k] for k in ("config", "iteration", "elapsed", "train_ids")}
