@@ -277,6 +277,9 @@ def ink_bbox(ink: np.ndarray) -> tuple[int, int, int, int] | None:
     return int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
 
 
+HUGE_FRAME_PIXELS = 16 * 1024 * 1024  # a frame above this and 4x its canvas maps by parts
+
+
 @dataclass
 class Frame:
     """A square window onto the canvas (it may reach past the canvas edges)."""
@@ -306,6 +309,70 @@ class Frame:
             canvas[sy0:sy1, sx0:sx1] = window[
                 sy0 - self.y0 : sy1 - self.y0, sx0 - self.x0 : sx1 - self.x0
             ]
+
+    def visible(self, h: int, w: int) -> tuple[int, int, int, int]:
+        """(y0, y1, x0, x1) of the frame's part on an h x w canvas (empty when it is off)."""
+        sy0, sx0 = max(0, self.y0), max(0, self.x0)
+        return (
+            sy0,
+            max(sy0, min(h, self.y0 + self.side)),
+            sx0,
+            max(sx0, min(w, self.x0 + self.side)),
+        )
+
+    def huge(self, h: int, w: int) -> bool:
+        """Whether side² pixels would dwarf the canvas: an elongated drawing (a panorama, a
+        1 x 20000 strip) has a frame far larger than itself, and materialising it would cost
+        gigabytes. Such frames are mapped through their visible part only."""
+        return self.side * self.side > max(4 * h * w, HUGE_FRAME_PIXELS)
+
+    def cut_resized(self, grey: np.ndarray, res: int) -> np.ndarray:
+        """`resize(self.cut(grey), res)`, without the side x side window when it is huge."""
+        h, w = grey.shape
+        if not self.huge(h, w):
+            return resize(self.cut(grey), res)
+        out = np.full((res, res), 255, np.uint8)
+        y0, y1, x0, x1 = self.visible(h, w)
+        f = res / self.side
+        ty0, tx0 = int(round((y0 - self.y0) * f)), int(round((x0 - self.x0) * f))
+        ty1 = min(res, max(ty0 + 1, int(round((y1 - self.y0) * f))))
+        tx1 = min(res, max(tx0 + 1, int(round((x1 - self.x0) * f))))
+        if y1 > y0 and x1 > x0 and ty1 > ty0 and tx1 > tx0:
+            part = cv2.resize(
+                grey[y0:y1, x0:x1], (tx1 - tx0, ty1 - ty0), interpolation=cv2.INTER_AREA
+            )
+            out[ty0:ty1, tx0:tx1] = part
+        return out
+
+    def paste_resized(self, canvas: np.ndarray, small: np.ndarray, bilinear: bool = False) -> None:
+        """`self.paste(canvas, resize(small, side))` (always bilinear with `bilinear`),
+        computing only the part on the canvas when the frame is huge (then side > the
+        working size, so the resize is an upsampling, which is bilinear either way)."""
+        h, w = canvas.shape[:2]
+        if not self.huge(h, w):
+            full = (
+                cv2.resize(small, (self.side, self.side), interpolation=cv2.INTER_LINEAR)
+                if bilinear
+                else resize(small, self.side)
+            )
+            self.paste(canvas, full)
+            return
+        y0, y1, x0, x1 = self.visible(h, w)
+        if y1 <= y0 or x1 <= x0:
+            return
+        # cv2.resize's bilinear sampling, src = (dst + 0.5) * r - 0.5, for the visible pixels.
+        r = small.shape[0] / self.side
+        m = np.array(
+            [[r, 0, (x0 - self.x0 + 0.5) * r - 0.5], [0, r, (y0 - self.y0 + 0.5) * r - 0.5]],
+            np.float64,
+        )
+        canvas[y0:y1, x0:x1] = cv2.warpAffine(
+            small,
+            m,
+            (x1 - x0, y1 - y0),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
 
 
 def frame_for(bbox: tuple[int, int, int, int], framing: Framing) -> Frame:
@@ -537,7 +604,7 @@ def prepare_canvas(
         raise HatchInputError(f"resolution must be in [32, {MAX_WORKING}], got {res}")
     frame = frame_for(bbox, model.framing)
     rng = np.random.default_rng(None if seed is None else seed)
-    cnt = normalise_lines(resize(frame.cut(grey), res))
+    cnt = normalise_lines(frame.cut_resized(grey, res))
     tile = min(res, model.size)
     ill = hint(tile)
     if ill.shape != (tile, tile):
@@ -600,7 +667,7 @@ def finish_canvas(model: HatchModel, p: Prepared, out: dict[str, np.ndarray]) ->
 
     def back(x: np.ndarray) -> np.ndarray:
         canvas = np.full((h, w), 255, np.uint8)
-        frame.paste(canvas, resize(from_unit(x), frame.side))
+        frame.paste_resized(canvas, from_unit(x))
         return canvas
 
     if "tones" in out:
@@ -626,7 +693,10 @@ def finish_canvas(model: HatchModel, p: Prepared, out: dict[str, np.ndarray]) ->
         (np.minimum(np.arange(frame.side), np.arange(frame.side)[::-1]) + 0.5) / edge, 0, 1
     )
     fade = np.zeros((h, w), np.float32)
-    frame.paste(fade, np.outer(ramp, ramp).astype(np.float32))
+    y0, y1, x0, x1 = frame.visible(h, w)  # only the visible part: the frame may be huge
+    fade[y0:y1, x0:x1] = np.outer(
+        ramp[y0 - frame.y0 : y1 - frame.y0], ramp[x0 - frame.x0 : x1 - frame.x0]
+    ).astype(np.float32)
     alpha = alpha * fade
     if not p.keep_lines:
         # The model redraws the contour (slightly moved by resampling): remove it, with a
@@ -699,9 +769,7 @@ def render_tones(
     nested = None
     for k in range(1, tones.shape[0]):
         p = np.zeros((h, w), np.float32)
-        frame.paste(
-            p, cv2.resize(tones[k], (frame.side, frame.side), interpolation=cv2.INTER_LINEAR)
-        )
+        frame.paste_resized(p, tones[k], bilinear=True)
         if k <= tiled.shape[0]:
             nested = tiled[k - 1] if nested is None else np.minimum(nested, tiled[k - 1])
             alpha += p * (1.0 - nested.astype(np.float32) / 255.0)

@@ -179,3 +179,30 @@ def test_hatchmodel_rescaled_read_only_textures_are_reused_and_identical() -> No
     a = hatch_canvas(model, grey, hint, frozen, seed=3)
     b = hatch_canvas(model, grey, hint, TEX.copy(), seed=3)
     np.testing.assert_array_equal(a.layer, b.layer)
+
+
+@pytest.mark.parametrize("head", ["direct", "tam"])
+def test_hatchmodel_elongated_canvas_maps_back_without_its_whole_frame(
+    head: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A panorama or a strip frames its ink in a square far larger than the canvas (here
+    about 10,800² for a 40 x 6,000 canvas): only the frame's visible part is ever built, so the
+    memory follows the canvas, and the layer matches what the whole frame would give."""
+    import tracemalloc
+
+    grey = np.full((40, 6000), 255, np.uint8)
+    cv2.line(grey, (20, 30), (5980, 10), 0, 3)
+    model = local_model(head=head)
+    frame = frame_for(ink_bbox(ink_of(grey)), model.framing)
+    assert frame.huge(*grey.shape) and frame.side**2 * 4 > 400e6  # one float copy: 0.4 GB+
+    tracemalloc.start()
+    res = hatch_canvas(model, grey, hint, TEX, seed=3)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert res.layer.shape == (40, 6000, 4) and peak < 150e6, peak
+    monkeypatch.setattr(infer, "HUGE_FRAME_PIXELS", 10**12)  # force the whole frame
+    whole = hatch_canvas(model, grey, hint, TEX, seed=3)
+    diff = np.abs(res.layer[:, :, 3].astype(int) - whole.layer[:, :, 3])
+    assert (
+        diff.mean() < 1.0 and np.mean(diff > 8) < 0.01
+    )  # the contour's downscale differs by ≤ 2 levels
