@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 STEP = 0.5  # integration step along and across the rectangle, px
@@ -81,6 +82,7 @@ class _Samples:
 
 
 REMAP_COLS = 4096  # cv2.remap maps must stay below 32767 in each dimension
+REMAP_MAX_SIDE = 32767  # ... and so must its source image
 
 
 def _across_offsets(beta: float) -> np.ndarray:
@@ -124,6 +126,12 @@ def _sample(points: np.ndarray, pairs: np.ndarray, beta: float, shape: tuple[int
 
 def _gather(s: _Samples, image: np.ndarray) -> np.ndarray:
     """Bilinear samples of a float32 H x W image at every sample point (edges replicated)."""
+    if max(image.shape) >= REMAP_MAX_SIDE:
+        # cv2.remap refuses sources this long (a strip within the pixel limit): scipy's
+        # order-1 spline is the same bilinear sampling, on the same pixel-centre grid.
+        n = len(s.owner)
+        coords = [s.map_y.ravel()[:n], s.map_x.ravel()[:n]]
+        return ndimage.map_coordinates(image, coords, order=1, mode="nearest").astype(np.float64)
     out = cv2.remap(image, s.map_x, s.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.ravel()[: len(s.owner)].astype(np.float64)
 

@@ -205,3 +205,27 @@ def test_vector_op_through_the_daemon(daemon, t_image: np.ndarray):
         # The daemon checked the shipped weights at start (the net itself runs in a worker).
         models = {m["name"]: m for m in client.call("info").result["models"]}
         assert models["seg"]["available"] is True and models["seg"]["sha256"]
+
+
+def test_vector_a_strip_longer_than_opencv_can_remap(monkeypatch):
+    """cv2.remap refuses images with a side of 32767 px or more, which a strip within the
+    pixel limit can have: the edge test then samples with scipy, the same bilinear values."""
+    from daemon.vector import edges
+
+    rng = np.random.default_rng(0)
+    p_edge = rng.random((64, 80)).astype(np.float32)
+    p_vertex = rng.random((64, 80)).astype(np.float32)
+    points = rng.uniform(2, 60, (12, 2)).astype(np.float32)
+    pairs = np.array([(i, j) for i in range(12) for j in range(i + 1, 12)])
+    radii = np.full(12, 3.0)
+    eta, gap = edges.edge_response(p_edge, p_vertex, points, radii, pairs)
+    monkeypatch.setattr(edges, "REMAP_MAX_SIDE", 16)  # take the scipy path on this image
+    eta2, gap2 = edges.edge_response(p_edge, p_vertex, points, radii, pairs)
+    assert np.allclose(eta, eta2, atol=2e-3) and np.allclose(gap, gap2, atol=0.5)
+    monkeypatch.undo()
+
+    strip = np.full((12, 33000), 255, np.uint8)
+    strip[5:7, 40:32960] = 0
+    g = vectorise(strip, segmenter="classical")
+    assert len(g.vertices) == 2 and len(g.edges) == 1
+    assert {round(float(x), -1) for x, _ in g.vertices} == {40.0, 32960.0}
