@@ -215,18 +215,24 @@ def test_hatchmodel_config_errors_are_specific(tmp_path: Path) -> None:
         assert load_config(name).net().variant == "dm"
 
 
+def tiny_toml(path: Path, iterations: int, variant: str) -> Path:
+    """A config file for real training processes on the fixture: tiny nets, every iteration
+    logged, checkpoints only at the end (or when stopped)."""
+    path.write_text(
+        f'data = "{FIXTURE}"\nsize = 64\nbatch = 2\niterations = {iterations}\nlog_every = 1\n'
+        'sample_every = 0\nckpt_every = 0\nckpt_minutes = 60\nthreads = 1\ndevice = "cpu"\n'
+        f'[model]\nvariant = "{variant}"\nngf = 8\nndf = 8\ndepth = 4\n'
+    )
+    return path
+
+
 @pytest.mark.slow  # a real training process, stopped by a signal and resumed
 def test_hatchmodel_sigterm_stops_after_an_iteration_and_the_run_resumes(tmp_path: Path) -> None:
     import signal
     import subprocess
     import time
 
-    config = tmp_path / "tiny.toml"
-    config.write_text(
-        f'data = "{FIXTURE}"\nsize = 64\nbatch = 2\niterations = 100000\nlog_every = 1\n'
-        "sample_every = 0\nckpt_every = 0\nckpt_minutes = 60\nthreads = 1\n"
-        '[model]\nvariant = "dm"\nngf = 8\nndf = 8\ndepth = 4\n'
-    )
+    config = tiny_toml(tmp_path / "tiny.toml", iterations=100000, variant="dm")
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "training.hatch.train", "--config", str(config), "--out", str(out)]
     cmd.append("--no-progress")
@@ -259,12 +265,7 @@ def test_hatchmodel_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> No
     import os
     import subprocess
 
-    config = tmp_path / "tiny-ddp.toml"
-    config.write_text(
-        f'data = "{FIXTURE}"\nsize = 64\nbatch = 2\niterations = 3\nlog_every = 1\n'
-        'sample_every = 0\nckpt_every = 0\nckpt_minutes = 60\nthreads = 1\ndevice = "cpu"\n'
-        '[model]\nvariant = "sp"\nngf = 8\nndf = 8\ndepth = 4\n'
-    )
+    config = tiny_toml(tmp_path / "tiny-ddp.toml", iterations=3, variant="sp")
     out = tmp_path / "run"
     torchrun = Path(sys.executable).with_name("torchrun")
     cmd = [str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "training.hatch.train"]
