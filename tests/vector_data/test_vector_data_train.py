@@ -140,3 +140,15 @@ def test_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> None:
     assert ck["step"] == 4
     # Two ranks split each 8-sample epoch: one batch of 4 each per epoch.
     assert ck["epoch"] >= 3
+
+
+def test_eval_seg_scores_the_shipped_weights_by_name(tmp_path: Path) -> None:
+    """`dhi eval-seg seg`: the shipped net in fp32, whatever backend the daemon would pick
+    (bf16 on a CPU with native bf16 had crashed it: float inputs against bf16 weights)."""
+    import json
+
+    out = tmp_path / "e"
+    assert dhi(["eval-seg", "seg", "--per-source", "1", "--grid", "0", "--out", str(out)]) == 0
+    ev = json.loads((out / "metrics.json").read_text())
+    assert ev["models"][0]["origin"] == "weights:seg"
+    assert 0.5 < ev["models"][0]["metrics"]["all"]["miou"] <= 1.0

@@ -59,16 +59,16 @@ def load_candidate(ref: str) -> Candidate:
             raise EvalError(str(exc).splitlines()[0]) from None
         loss = ck.get("config", {}).get("loss", {}).get("kind", "?")
         return Candidate(_arch(spec), LOSS_NAMES.get(loss, loss), model.eval(), spec, str(path))
-    from daemon.vector.segment import Segmenter
+    from daemon.vector.segment import load_net
 
     try:
-        seg = Segmenter.load(ref)
+        # The shipped weights as fp32 eager torch, as the checkpoints are scored: not the
+        # daemon's CPU backend (bf16 on a CPU with native bf16, which takes bf16 inputs).
+        model, spec, card = load_net(ref)
     except WeightsError as exc:
         raise EvalError(f"{exc} (give a checkpoint path or a name in daemon/weights/)") from None
-    loss = seg.card.get("loss", "?")
-    return Candidate(
-        _arch(seg.spec), LOSS_NAMES.get(loss, loss), seg.model, seg.spec, f"weights:{ref}"
-    )
+    loss = card.get("loss", "?")
+    return Candidate(_arch(spec), LOSS_NAMES.get(loss, loss), model.eval(), spec, f"weights:{ref}")
 
 
 def _arch(spec: Any) -> str:
