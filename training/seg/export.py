@@ -95,7 +95,8 @@ def export(
             "crops_seen": ck["step"] * cfg.get("optim", {}).get("batch", 0),
             "wall_minutes": round(ck.get("elapsed_s", 0.0) / 60, 1),
             "optimiser": cfg.get("optim", {}),
-            "hardware": "2 shared CPU cores, 1 torch thread",
+            "hardware": f"{cfg.get('run', {}).get('device', 'cpu')}, "
+            f"{cfg.get('run', {}).get('threads', 1)} torch thread(s)",
         },
         "command": command,
         "commit": git_commit(),
