@@ -58,7 +58,8 @@ def load_model(source: str) -> HatchModel:
     """A shipped weights name (hatch_dm) or CHECKPOINT[:RUN] (RUN: gan | l1)."""
     path, _, run = source.partition(":") if source.endswith((":gan", ":l1")) else (source, "", "")
     if path.endswith(".pt") or Path(path).is_file():
-        from training.hatch.train import CheckpointError, generator_state
+        from training.checkpoints import CheckpointError
+        from training.hatch.train import generator_state
 
         if not Path(path).exists():
             raise EvalError(f"checkpoint {path} does not exist")

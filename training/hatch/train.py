@@ -47,6 +47,7 @@ from daemon.models.hatch_nets import (
     build_generator,
     count_parameters,
 )
+from training.checkpoints import read
 from training.hatch.config import TrainConfig
 from training.hatch.dataset import TONE_IGNORE, Shad3sDataset
 
@@ -461,30 +462,19 @@ def stop_requests() -> Iterator[list[signal.Signals]]:
             signal.signal(s, handler)
 
 
-class CheckpointError(RuntimeError):
-    """A training checkpoint that cannot be read; the message says what to do."""
-
-
 CHECKPOINT_KEYS = ("config", "net", "iteration", "elapsed", "runs")
 
 
 def load_checkpoint(path: Path, map_location: str | torch.device = "cpu", hint: str = "") -> dict:
-    """A training checkpoint (our own files: full pickles, as they hold the RNG states), or a
-    CheckpointError that names the file and what to do instead of the unpickler's traceback."""
-    try:
-        ck = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any failure to read it means a bad file
-        raise CheckpointError(
-            f"{path} is corrupt or not a checkpoint ({type(exc).__name__}: {exc})"
-            + (f"; {hint}" if hint else "")
-        ) from None
-    missing = [k for k in CHECKPOINT_KEYS if not isinstance(ck, dict) or k not in ck]
-    if missing:
-        raise CheckpointError(
-            f"{path} is not a DHI hatching checkpoint (no {', '.join(missing)})"
-            + (f"; {hint}" if hint else "")
-        )
-    return ck
+    """A hatching run's checkpoint: a full pickle (it holds the RNG states), our own file."""
+    return read(
+        path,
+        "DHI hatching",
+        CHECKPOINT_KEYS,
+        weights_only=False,
+        map_location=map_location,
+        hint=hint,
+    )
 
 
 def generator_state(ckpt_path: Path, run: str = "gan") -> tuple[dict, HatchNetConfig, dict]:

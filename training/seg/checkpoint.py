@@ -13,9 +13,9 @@ from typing import Any
 
 import torch
 
+from training.checkpoints import CheckpointError, read
 
-class CheckpointError(RuntimeError):
-    pass
+__all__ = ["CheckpointError", "load", "save"]
 
 
 def save(path: Path, payload: dict[str, Any]) -> None:
@@ -26,20 +26,4 @@ def save(path: Path, payload: dict[str, Any]) -> None:
 
 
 def load(path: Path) -> dict[str, Any]:
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"checkpoint {path} does not exist")
-    if path.stat().st_size == 0:
-        raise CheckpointError(f"checkpoint {path} is empty (a crash while writing it?)")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a corrupt file
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(
-            f"checkpoint {path} is corrupt or not a checkpoint: {first}"
-        ) from None
-    if not isinstance(data, dict) or "model" not in data or "spec" not in data:
-        raise CheckpointError(
-            f"checkpoint {path} is not a segmentation checkpoint (no model/spec inside)"
-        )
-    return data
+    return read(path, "segmentation", ("model", "spec"), weights_only=True)
