@@ -61,9 +61,7 @@ def load_model(source: str) -> HatchModel:
         from training.checkpoints import CheckpointError
         from training.hatch.train import generator_state
 
-        if not Path(path).exists():
-            raise EvalError(f"checkpoint {path} does not exist")
-        try:
+        try:  # missing, empty, corrupt or foreign: CheckpointError says which
             state, net, meta = generator_state(Path(path), run or "gan")
         except (CheckpointError, KeyError) as exc:
             raise EvalError(str(exc).strip('"')) from None
