@@ -99,10 +99,22 @@ def to_gray(arr: np.ndarray, invert: bool = False) -> np.ndarray:
     return 255 - gray if invert else gray
 
 
+PAPER_NOISE_SIGMAS = 5.0  # ink is this many noise deviations darker than the paper at least
+PAPER_MIN_CONTRAST = 16  # grey levels: the threshold's distance below clean paper
+
+
 def binarise(gray: np.ndarray) -> np.ndarray:
-    """I: ink pixels (True), by Otsu's threshold between ink and paper."""
+    """I: ink pixels (True), by Otsu's threshold between ink and paper, kept clear of the
+    paper's own grain. With sparse ink on textured paper Otsu splits the paper's histogram
+    instead (in 4 % of the validation drawings it took 40 % of the page for ink), so the
+    threshold never rises above the paper level (the median: ink covers far less than half a
+    line drawing) minus 5 robust deviations of the grain (1.4826 x its median absolute
+    deviation)."""
     t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return gray <= min(t, 250)
+    paper = float(np.median(gray))
+    grain = 1.4826 * float(np.median(np.abs(gray.astype(np.float32) - paper)))
+    ceiling = paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST)
+    return gray <= min(t, ceiling, 250)
 
 
 def check_drawing(gray: np.ndarray, ink: np.ndarray | None = None) -> list[str]:

@@ -239,3 +239,25 @@ def test_vector_a_ring_without_vertices_is_traced_all_the_way_round(pen):
     dist, _ = cKDTree(traced).query(truth)
     assert float(np.mean(dist <= 1.5)) > 0.97, f"{np.mean(dist <= 1.5):.2f} of the ring traced"
     assert len(g.strokes) == 1
+
+
+def test_vector_sparse_ink_on_grainy_paper_is_not_taken_for_paper():
+    # One thin line on textured paper: Otsu alone splits the paper's own histogram and calls
+    # a third of the page ink; the threshold must stay clear of the grain.
+    rng = np.random.default_rng(3)
+    import cv2
+
+    grain = cv2.GaussianBlur(rng.normal(0, 1, (256, 256)), (0, 0), 0.8)
+    paper = 225 + 15 * grain / grain.std()  # grain of 15 grey levels
+    img = np.clip(paper, 0, 255).astype(np.uint8)
+    cv2.line(img, (40, 60), (210, 190), 95, 2, cv2.LINE_AA)
+    truth = np.zeros_like(img)
+    cv2.line(truth, (40, 60), (210, 190), 1, 2, cv2.LINE_AA)
+    ink = binarise(img)
+    assert ink.mean() < 3 * truth.astype(bool).mean()
+    assert (ink & truth.astype(bool)).sum() >= 0.8 * truth.astype(bool).sum()
+    # Clean paper keeps Otsu's threshold as it was.
+    clean = np.full((64, 64), 255, np.uint8)
+    cv2.line(clean, (5, 5), (60, 50), 0, 3, cv2.LINE_AA)
+    t, _ = cv2.threshold(clean, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    assert np.array_equal(binarise(clean), clean <= min(t, 250))
