@@ -152,3 +152,32 @@ def test_eval_seg_scores_the_shipped_weights_by_name(tmp_path: Path) -> None:
     ev = json.loads((out / "metrics.json").read_text())
     assert ev["models"][0]["origin"] == "weights:seg"
     assert 0.5 < ev["models"][0]["metrics"]["all"]["miou"] <= 1.0
+
+
+@pytest.mark.slow
+def test_fine_tuning_starts_from_shipped_weights_and_records_them(tmp_path: Path) -> None:
+    # A clean checkout has the shipped weights, not the run that made them: a run may start
+    # from a weights file beside its card, and the new card names the weights it started from.
+    from training.seg import checkpoint
+    from training.seg.export import export
+
+    first = load_config(tiny(tmp_path, optim={"steps": 6}))
+    train(first, quiet=True)
+    shipped = export(tmp_path / "run" / "best.pt", "tinyseg", None, "tiny", tmp_path / "w")
+    init = checkpoint.load_init(tmp_path / "w" / "tinyseg.pt")
+    trained = torch.load(tmp_path / "run" / "best.pt", weights_only=True)["model"]
+    for key, value in trained.items():
+        if value.is_floating_point():
+            assert torch.allclose(init["model"][key], value, atol=1e-2, rtol=1e-2), key
+    ft_dir = tmp_path / "ft"
+    ft_dir.mkdir()
+    second = load_config(
+        tiny(ft_dir, run={"init_from": str(tmp_path / "w" / "tinyseg.pt")}, optim={"steps": 2})
+    )
+    train(second, quiet=True)
+    card = export(ft_dir / "run" / "best.pt", "tinyseg2", None, "tiny ft", tmp_path / "w")
+    assert card["init_from"]["sha256"] == shipped["sha256"]
+    assert card["init_from"]["command"] == "tiny"
+    (tmp_path / "w" / "tinyseg.pt").write_bytes(b"broken")
+    with pytest.raises(checkpoint.CheckpointError, match="shipped weights"):
+        checkpoint.load_init(tmp_path / "w" / "tinyseg.pt")

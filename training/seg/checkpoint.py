@@ -15,7 +15,7 @@ import torch
 
 from training.checkpoints import CheckpointError, read
 
-__all__ = ["CheckpointError", "load", "save"]
+__all__ = ["CheckpointError", "load", "load_init", "save"]
 
 
 def save(path: Path, payload: dict[str, Any]) -> None:
@@ -27,3 +27,20 @@ def save(path: Path, payload: dict[str, Any]) -> None:
 
 def load(path: Path) -> dict[str, Any]:
     return read(path, "segmentation", ("model", "spec"), weights_only=True)
+
+
+def load_init(path: Path) -> dict[str, Any]:
+    """What a run fine-tunes from: another run's checkpoint, or shipped weights (a state dict
+    beside its model card, such as daemon/weights/seg.pt), so that a clean checkout can go on
+    training the shipped model. Shipped weights hold no class weights: the run estimates them
+    again from the same fixed batch (`train.estimate_omega`), and ``shipped`` holds the card."""
+    path = Path(path)
+    if path.with_suffix(".json").exists() and path.suffix == ".pt":
+        from daemon.vector.segment import WeightsError, load_net
+
+        try:
+            model, spec, card = load_net(path.stem, path.parent)
+        except WeightsError as exc:
+            raise CheckpointError(f"shipped weights {path}: {exc}") from None
+        return {"model": model.state_dict(), "spec": spec.as_json(), "shipped": card}
+    return load(path)

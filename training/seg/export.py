@@ -36,9 +36,19 @@ def git_commit() -> str:
 def parent_training(path: Path) -> dict[str, Any]:
     """What the checkpoint a run was fine-tuned from says about its own training."""
     try:
-        ck = checkpoint.load(path)
+        ck = checkpoint.load_init(path)
     except checkpoint.CheckpointError as exc:
         return {"checkpoint": str(path), "error": str(exc)}
+    if "shipped" in ck:  # shipped weights: their card tells their history
+        card = ck["shipped"]
+        return {
+            "checkpoint": str(path),
+            "sha256": card.get("sha256"),
+            "command": card.get("command"),
+            "commit": card.get("commit"),
+            "training": card.get("training", {}),
+            "test": card.get("metrics", {}).get("test", {}).get("overall", {}),
+        }
     cfg = ck.get("config", {})
     return {
         "checkpoint": str(path),

@@ -227,7 +227,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
             print(f"resuming {cfg.run.name} from {last_path} at step {step}", file=sys.stderr)
     elif cfg.run.init_from:
         try:
-            init = checkpoint.load(Path(cfg.run.init_from))
+            init = checkpoint.load_init(Path(cfg.run.init_from))
         except checkpoint.CheckpointError as exc:
             raise TrainingStopped(f"run.init_from: {exc}") from None
         if NetSpec.from_json(init["spec"]) != cfg.net:
@@ -236,7 +236,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                 f"but the config asks for {cfg.net.name}"
             )
         model.load_state_dict(init["model"])
-        omega = torch.tensor(init["omega"])
+        omega = torch.tensor(init["omega"]) if "omega" in init else estimate_omega(cfg)
         if main and not quiet:
             print(f"fine-tuning {cfg.run.name} from {cfg.run.init_from}", file=sys.stderr)
     else:
