@@ -99,8 +99,9 @@ def to_gray(arr: np.ndarray, invert: bool = False) -> np.ndarray:
     return 255 - gray if invert else gray
 
 
-PAPER_NOISE_SIGMAS = 5.0  # ink is this many noise deviations darker than the paper at least
-PAPER_MIN_CONTRAST = 16  # grey levels: the threshold's distance below clean paper
+PAPER_NOISE_SIGMAS = 5.0  # ink is this many grain deviations darker than the paper at least
+PAPER_MIN_CONTRAST = 16  # grey levels: the threshold's least distance below the paper
+PAPER_MAX_GRAIN = 24  # grey levels: a wider spread is no paper but a photo or a fill
 
 
 def binarise(gray: np.ndarray) -> np.ndarray:
@@ -109,12 +110,14 @@ def binarise(gray: np.ndarray) -> np.ndarray:
     instead (in 4 % of the validation drawings it took 40 % of the page for ink), so the
     threshold never rises above the paper level (the median: ink covers far less than half a
     line drawing) minus 5 robust deviations of the grain (1.4826 x its median absolute
-    deviation)."""
+    deviation). A page with no such paper (a photo) keeps Otsu's threshold, so that the ink
+    fraction still gives it away."""
     t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     paper = float(np.median(gray))
     grain = 1.4826 * float(np.median(np.abs(gray.astype(np.float32) - paper)))
-    ceiling = paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST)
-    return gray <= min(t, ceiling, 250)
+    if grain <= PAPER_MAX_GRAIN:
+        t = min(t, paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST))
+    return gray <= min(t, 250)
 
 
 def check_drawing(gray: np.ndarray, ink: np.ndarray | None = None) -> list[str]:
