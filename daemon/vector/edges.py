@@ -18,9 +18,10 @@ Which pairs may be edges (applied identically on the naive and the pruned path):
 * a pair of consecutive vertices along a traced piece of the edge mask (``chain_links``,
   from ``daemon.vector.vertices.chain_vertices``): this is edge-mask connectivity between
   vertex islands, refined to the degree-2 chain vertices that follow curves;
-* a pair whose islands (nearly) touch, unless its segment passes within max(1.5, pen/2) px of
-  a third vertex (the shortcut over a chain u-v-w) or crosses more than max(2, pen/2) px of
-  paper (off both edge mask and ink);
+* a pair whose islands (nearly) touch, less than a pen width plus 2 px apart (closer than
+  the trace can see a piece of ink between them), unless its segment passes within
+  max(1.5, pen/2) px of a third vertex (the shortcut over a chain u-v-w) or crosses more than
+  max(2, pen/2) px of paper (off both edge mask and ink);
 * and not a pair with η ≤ ``eta_floor``, which no threshold ever reaches.
 Of the accepted edges, one that a path of shorter accepted edges already follows (every vertex
 of the path within pen/2 + 2 px of it) is a chord over a curve, and goes.
@@ -351,7 +352,9 @@ def infer_edges(
     links = chain_links or set()
     rho = max(1.5, pen_width / 2)
     corridor = pen_width / 2 + 2.0
-    near = near_pairs(pts[:n_isl], radii[:n_isl], max(prm.max_gap, pen_width / 2))
+    # The trace cannot see a piece of ink much shorter than a pen width between two islands
+    # (thinning leaves no centreline there), so "nearly touching" must reach that far.
+    near = near_pairs(pts[:n_isl], radii[:n_isl], pen_width + 2.0)
     admissible = links | near
     if prm.naive:
         pairs = all_pairs(n)  # the seed's baseline: the response of every pair
