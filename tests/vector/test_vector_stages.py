@@ -261,3 +261,13 @@ def test_vector_sparse_ink_on_grainy_paper_is_not_taken_for_paper():
     cv2.line(clean, (5, 5), (60, 50), 0, 3, cv2.LINE_AA)
     t, _ = cv2.threshold(clean, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     assert np.array_equal(binarise(clean), clean <= min(t, 250))
+
+
+def test_vector_a_small_ring_of_close_vertices_keeps_its_sides():
+    # A dot drawn as a small square (Hershey's ":"): its corner discs leave under a pen width
+    # of ink between them, too short to trace, so the sides rest on the nearly-touching rule.
+    corners = [(60.0, 60.0), (72.0, 60.0), (72.0, 72.0), (60.0, 72.0)]
+    img, labels = draw([[*corners, corners[0]]], corners, pen=4)
+    g = vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=4.0))
+    assert len(g.vertices) == 4
+    assert sorted(np.bincount(np.ravel(g.edges), minlength=4).tolist()) == [2, 2, 2, 2]
