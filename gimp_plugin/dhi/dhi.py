@@ -710,6 +710,8 @@ def run_vectorise(procedure, run_mode, image, drawables, config, session: Sessio
     progress.span(0.95, 1.0, "adding paths")
     strokes = strokes_of(reply.result)
     info = reply.result.get("info") or {}
+    for warning in info.get("warnings") or []:  # e.g. a photo rather than a line drawing
+        Gimp.message(f"DHI Vectorise: {warning}")
     image.undo_group_start()
     try:
         # Vertices use the pixel-centre convention (pixel c's centre is x = c);

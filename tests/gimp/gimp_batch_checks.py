@@ -11,6 +11,7 @@ test reads, and finally "RESULT: N passed, N failed".
 """
 
 import os
+import random
 import time
 import traceback
 
@@ -264,6 +265,25 @@ def main():
             ok = st == Gimp.PDBStatusType.SUCCESS and fvals[1] == n
             check("vectorise on a 32-bit float layer", ok, msg or f"{fvals[1]} vs {n} strokes")
             flt.delete()
+            # A photo-like layer still vectorises, and the daemon's warning reaches the user
+            # (Gimp.message: the console's stderr here, which the test reads).
+            rng = random.Random(1)
+            photo = Gimp.Image.new(96, 96, Gimp.ImageBaseType.GRAY)
+            pl = Gimp.Layer.new(
+                photo, "photo", 96, 96, Gimp.ImageType.GRAY_IMAGE, 100.0, Gimp.LayerMode.NORMAL
+            )
+            photo.insert_layer(pl, None, 0)
+            noise = bytes(int(255 * rng.random() ** 0.5) for _ in range(96 * 96))
+            pbuf = pl.get_buffer()
+            pbuf.set(Gegl.Rectangle.new(0, 0, 96, 96), "Y' u8", noise)
+            pbuf.flush()
+            st, _, msg = run("dhi-vectorise", photo, [pl])
+            check(
+                "photo-like layer vectorises (with a warning)",
+                st == Gimp.PDBStatusType.SUCCESS,
+                msg,
+            )
+            photo.delete()
             layers_before = len(image.get_layers())
             st, vals, msg = run(
                 "dhi-vectorise", image, [layer], one_path=False, reconstruction=True, masks=True
