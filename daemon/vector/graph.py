@@ -110,12 +110,13 @@ def binarise(gray: np.ndarray) -> np.ndarray:
     instead (in 4 % of the validation drawings it took 40 % of the page for ink), so the
     threshold never rises above the paper level (the median: ink covers far less than half a
     line drawing) minus 5 robust deviations of the grain (1.4826 x its median absolute
-    deviation). A page with no such paper (a photo) keeps Otsu's threshold, so that the ink
-    fraction still gives it away."""
+    deviation). A page with no such paper keeps Otsu's threshold, so that the ink fraction
+    still gives it away: a photo (too wide a spread for paper) or a page mostly inked (its
+    median lies on the ink's side of Otsu's threshold)."""
     t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     paper = float(np.median(gray))
     grain = 1.4826 * float(np.median(np.abs(gray.astype(np.float32) - paper)))
-    if grain <= PAPER_MAX_GRAIN:
+    if grain <= PAPER_MAX_GRAIN and paper > t:
         t = min(t, paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST))
     return gray <= min(t, 250)
 

@@ -256,11 +256,15 @@ def test_vector_sparse_ink_on_grainy_paper_is_not_taken_for_paper():
     ink = binarise(img)
     assert ink.mean() < 3 * truth.astype(bool).mean()
     assert (ink & truth.astype(bool)).sum() >= 0.8 * truth.astype(bool).sum()
-    # Clean paper keeps Otsu's threshold as it was.
+    # Clean paper keeps Otsu's threshold as it was, and so does a page mostly inked, whose
+    # median is ink: its ink fraction must still show (check_drawing warns or refuses).
     clean = np.full((64, 64), 255, np.uint8)
     cv2.line(clean, (5, 5), (60, 50), 0, 3, cv2.LINE_AA)
-    t, _ = cv2.threshold(clean, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    assert np.array_equal(binarise(clean), clean <= min(t, 250))
+    inked = np.full((64, 64), 40, np.uint8)
+    inked[:, :28] = 235
+    for page in (clean, inked):
+        t, _ = cv2.threshold(page, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        assert np.array_equal(binarise(page), page <= min(t, 250))
 
 
 def test_vector_a_small_ring_of_close_vertices_keeps_its_sides():
