@@ -97,6 +97,26 @@ def contour(h: int, w: int, k: int) -> np.ndarray:
 LIGHT = {"azimuth": 135.0, "elevation": 40.0, "variant": "dm"}  # DM: it has no masks (below)
 
 
+def settled_backend_warm_up(endpoint: str, image: np.ndarray, timeout: float = 180.0) -> None:
+    """Hatch until the worker's model runs on the backend it will keep. On a cold ONNX cache
+    the first request starts the export in the background and torch serves meanwhile; a
+    comparison across that switch would compare two backends, not batched and alone."""
+    from daemon import onnx_cache
+
+    final = (
+        "onnxruntime"
+        if onnx_cache.backend_wanted("DHI_HATCH_BACKEND", native_bf16_wins=False) == "onnx"
+        else None
+    )
+    deadline = time.monotonic() + timeout
+    with Client(endpoint, timeout=120) as c:
+        while True:
+            backend = c.call("hatch", {**LIGHT, "seed": 0}, [("image", image)]).result["backend"]
+            if final is None or backend == final or time.monotonic() > deadline:
+                return
+            time.sleep(0.5)
+
+
 @pytest.mark.skipif(not (WEIGHTS_DIR / "hatch_dm.pt").exists(), reason="no hatch_dm weights")
 def test_batched_hatch_equals_unbatched(procd):
     """Concurrent `hatch` requests of different canvas sizes share one forward pass (their
@@ -107,8 +127,7 @@ def test_batched_hatch_equals_unbatched(procd):
     worker_info(procd.endpoint)
     jobs = {k: ({**LIGHT, "seed": k}, contour(160 + 16 * k, 144, k)) for k in range(5)}
     jobs[9] = ({**LIGHT, "masks": True}, contour(128, 128, 0))  # DM has no masks: bad input
-    with Client(procd.endpoint, timeout=120) as c:  # warm-up: the worker's model is loaded
-        c.call("hatch", {**LIGHT, "seed": 0}, [("image", jobs[0][1])])
+    settled_backend_warm_up(procd.endpoint, jobs[0][1])
     got = concurrent_calls(
         procd.endpoint,
         "hatch",
