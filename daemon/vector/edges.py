@@ -11,8 +11,9 @@ threshold per pair, renders the graph with OpenCV at the drawing's pen width, an
 threshold by ±λ by the sign of the residual I − Î (ink minus rendering). The thesis reads the
 residual "at u and at v"; a vertex lies on ink whatever the edges do, so we read it on the two
 halves of the pair's rectangle, leaving out the vertex discs: a drawn pair whose both halves
-are ink-free (max < -m) is a false positive and its threshold rises; an undrawn pair whose
-both halves are undrawn ink (min > m) is a false negative and its threshold falls.
+are ink-free (max < -m, with ink grown by one pixel, so that a chord a fraction of a pixel off
+a thin line does not count) is a false positive and its threshold rises; an undrawn pair
+whose both halves are undrawn ink (min > m) is a false negative and its threshold falls.
 
 Which pairs may be edges (applied identically on the naive and the pruned path):
 * a pair of consecutive vertices along a traced piece of the edge mask (``chain_links``,
@@ -391,6 +392,20 @@ def infer_edges(
         half_u = inner & ((s.along_u <= s.along_v) | short[s.owner])
         half_v = inner & ((s.along_v <= s.along_u) | short[s.owner])
     ink_f = np.ascontiguousarray(ink, dtype=np.float32)
+    # A drawn pixel is only evidence against its edge when no ink lies within a pixel of it:
+    # a chord a fraction of a pixel off a thin line, or cv2's own rounding, is not.
+    ink_near = cv2.dilate(ink_f, np.ones((3, 3), np.uint8))
+
+    def halves(residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # The mean residual over each pair's two half-rectangles.
+        r = _gather(s, residual)
+        ru = np.bincount(s.owner, weights=r * half_u, minlength=m) / np.maximum(
+            np.bincount(s.owner, weights=half_u, minlength=m), 1
+        )
+        rv = np.bincount(s.owner, weights=r * half_v, minlength=m) / np.maximum(
+            np.bincount(s.owner, weights=half_v, minlength=m), 1
+        )
+        return ru, rv
 
     selected: dict[bytes, list[tuple[int, int]]] = {}
 
@@ -411,18 +426,13 @@ def infer_edges(
         if m == 0:
             history.append(current)
             continue
-        residual = ink_f - render_graph(pts, current, shape, pen_width)
-        r = _gather(s, residual)
-        ru = np.bincount(s.owner, weights=r * half_u, minlength=m) / np.maximum(
-            np.bincount(s.owner, weights=half_u, minlength=m), 1
-        )
-        rv = np.bincount(s.owner, weights=r * half_v, minlength=m) / np.maximum(
-            np.bincount(s.owner, weights=half_v, minlength=m), 1
-        )
+        rendered = render_graph(pts, current, shape, pen_width)
+        fu, fv = halves(ink_near - rendered)  # drawn, and no ink within a pixel: false positive
+        nu, nv = halves(ink_f - rendered)  # ink, and not drawn: false negative
         delta = np.where(
-            np.maximum(ru, rv) < -prm.residual_margin,
+            np.maximum(fu, fv) < -prm.residual_margin,
             1.0,
-            np.where(np.minimum(ru, rv) > prm.residual_margin, -1.0, 0.0),
+            np.where(np.minimum(nu, nv) > prm.residual_margin, -1.0, 0.0),
         )
         new_tau = np.maximum(prm.tau_min, tau + prm.lam * delta)
         if np.array_equal(new_tau, tau):  # settled: nothing will change any more

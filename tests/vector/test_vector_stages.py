@@ -275,3 +275,24 @@ def test_vector_a_small_ring_of_close_vertices_keeps_its_sides():
     g = vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=4.0))
     assert len(g.vertices) == 4
     assert sorted(np.bincount(np.ravel(g.edges), minlength=4).tolist()) == [2, 2, 2, 2]
+
+
+def test_vector_feedback_keeps_edges_that_lie_on_thin_ink():
+    # At a thin pen a chord a fraction of a pixel off its line drew pixels just beside the
+    # ink, and the loop took that for a false positive and dropped true edges. Three held-out
+    # drawings where it did: with ground-truth masks, no edge on the ink may go.
+    import cv2
+
+    from training.lines.sample import make_sample
+
+    dropped = []
+    for source, index in (("hershey", 2), ("hershey", 11), ("doodle", 9)):
+        s = make_sample(source, "val", index, size=256, pen_width=1.0)
+        g = vectorise_masks(s.image, masks_from_labels(s.labels), VectorParams())
+        near_ink = cv2.dilate((s.labels > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        for a, b in set(map(tuple, g.history[0])) - set(map(tuple, g.edges)):
+            t = np.linspace(0.2, 0.8, 13)[:, None]
+            pts = np.round(g.vertices[a] * (1 - t) + g.vertices[b] * t).astype(int)
+            if near_ink[pts[:, 1], pts[:, 0]].mean() > 0.9:
+                dropped.append((source, index, a, b))
+    assert not dropped, dropped
