@@ -103,6 +103,8 @@ def hatch_file(ns: argparse.Namespace, src: Path, dst: Path, extra: dict, tex_bu
             save_png(dst.with_name(dst.stem + "-composite.png"), comp[:, :, None])
     except OSError as exc:
         raise CliError(f"cannot write {dst}: {exc.strerror or exc}; choose another -o") from None
+    for warning in result.get("warnings") or []:
+        print(f"dhi hatch: warning: {warning}", file=sys.stderr)
     return "empty canvas, nothing to hatch" if result.get("empty") else f"{result['ms']} ms"
 
 

@@ -269,6 +269,21 @@ def ink_of(grey: np.ndarray) -> np.ndarray:
     return 1.0 - grey.astype(np.float32) / 255.0
 
 
+MOSTLY_INK = 0.5  # a contour drawing is mostly paper; over half the canvas inked is no contour
+
+
+def canvas_warnings(ink: np.ndarray) -> list[str]:
+    """What the user should hear about a canvas that hatches but cannot be a contour drawing."""
+    fraction = float(np.mean(ink > INK_THRESHOLD)) if ink.size else 0.0
+    if fraction <= MOSTLY_INK:
+        return []
+    return [
+        f"the contour layer is {fraction:.0%} ink: DHI hatches dark contour lines on a light "
+        "background, so the hatching will be meaningless; if the lines are light on dark, "
+        "invert the layer first (GIMP: Colors ▸ Invert)"
+    ]
+
+
 def ink_bbox(ink: np.ndarray) -> tuple[int, int, int, int] | None:
     """(y0, y1, x0, x1) of the drawn lines, or None for an empty canvas."""
     ys, xs = np.nonzero(ink > INK_THRESHOLD)
@@ -717,6 +732,7 @@ def finish_canvas(model: HatchModel, p: Prepared, out: dict[str, np.ndarray]) ->
         "frame": [frame.y0, frame.x0, frame.side],
         "working": p.res,
         "tiles": len(tile_starts(p.res, p.tile, p.tile // 4)) ** 2,
+        "warnings": canvas_warnings(p.ink),
     }
     return HatchResult(layer, sketch, masks, info)
 

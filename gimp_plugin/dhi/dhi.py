@@ -555,6 +555,8 @@ def run_hatch(procedure, run_mode, image, drawables, config, session: Session):
     reply = client.call("hatch", args, [image_buf], timeout=timeout, on_progress=progress)
     tm.lap("daemon_call")
     progress.span(0.95, 1.0, "adding the layer")
+    for warning in reply.result.get("warnings") or []:  # e.g. a layer that is mostly ink
+        Gimp.message(f"DHI Hatch: {warning}")
     buf = result_buffer(reply, ("layer",), region)
     ink = as_rgba_ink(buf, mask)
     tm.lap("convert_out")

@@ -227,6 +227,18 @@ def main():
             )
             check("16-bit result has ink", alpha_ink(g) > 0.002)
         grey.delete()
+        # Light lines on a dark page: it hatches, and the daemon's warning (invert the layer)
+        # reaches the user through Gimp.message (the console's stderr, read by the test).
+        dark = image.duplicate()
+        dl = [x for x in dark.get_layers() if x.get_name() == layer.get_name()][0]
+        dl.invert(False)
+        st, _, msg = run("dhi-hatch", dark, [dl])
+        check(
+            "hatch on an inverted layer succeeds (with a warning)",
+            st == Gimp.PDBStatusType.SUCCESS,
+            msg,
+        )
+        dark.delete()
 
     # ---- vectorise -----------------------------------------------------------------------
     if "vectorise" in CHECKS:

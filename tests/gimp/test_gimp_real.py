@@ -73,6 +73,8 @@ def test_plugin_in_real_gimp(daemon):
         assert run.passed >= 12
         if "vectorise" in checks:  # the photo layer's warning reached GIMP's messages
             assert "looks like a photo" in run.output, run.tail(40)
+        if "hatch" in checks:  # and so did the inverted layer's
+            assert "invert the layer" in run.output, run.tail(40)
         found = dict(re.findall(r"^DATA (\S+) (.*)$", run.output, re.M))
         if "plot" in checks:
             # The plug-in returned at once; the daemon still owns the plot and finishes it.

@@ -74,6 +74,16 @@ def test_hatchmodel_empty_canvas_gives_empty_layer() -> None:
     assert res.layer.shape == (50, 70, 4) and not res.layer.any()
 
 
+def test_hatchmodel_a_canvas_mostly_inked_hatches_with_a_warning() -> None:
+    # Light lines on a dark page (or a filled photo) still give a layer, but the user hears why
+    # it is meaningless and what to do; a contour drawing gets no warning.
+    dark = 255 - drawing(96, 96)
+    res = hatch_canvas(local_model(), dark, hint, TEX, seed=1)
+    assert res.layer.shape == (96, 96, 4)
+    assert len(res.info["warnings"]) == 1 and "invert the layer" in res.info["warnings"][0]
+    assert hatch_canvas(local_model(), drawing(96, 96), hint, TEX, seed=1).info["warnings"] == []
+
+
 def test_hatchmodel_lines_are_removed_from_the_layer() -> None:
     grey = drawing(128, 128)
     res = hatch_canvas(local_model(), grey, hint, TEX, seed=None)

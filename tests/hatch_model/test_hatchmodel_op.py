@@ -199,6 +199,19 @@ def test_hatchmodel_cli_writes_layer_composite_and_folders(tmp_path: Path) -> No
     assert sorted(p.name for p in (tmp_path / "outs").iterdir()) == ["d0.png", "d1.png"]
 
 
+@needs_weights
+def test_hatchmodel_cli_warns_about_a_canvas_mostly_inked(tmp_path: Path, capsys) -> None:
+    from daemon.cli import main
+
+    src = tmp_path / "dark.png"
+    cv2.imwrite(str(src), 255 - contour(64, 64)[:, :, 0])  # light lines on a dark page
+    assert main(["hatch", str(src), "--light", "45,30", "-o", str(tmp_path / "o.png")]) == 0
+    assert "invert the layer" in capsys.readouterr().err
+    cv2.imwrite(str(src), contour(64, 64)[:, :, 0])
+    assert main(["hatch", str(src), "--light", "45,30", "-o", str(tmp_path / "o.png")]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_hatchmodel_default_variant_is_sp_else_dm(monkeypatch) -> None:
     """SP when it is loaded, DM when SP is missing or broken; the plug-in, the applet and the
     shared settings start from the same first choice."""
