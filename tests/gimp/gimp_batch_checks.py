@@ -61,6 +61,13 @@ def run(proc_name, image, drawables, **props):
     return status, values, str(message or "")
 
 
+def succeeds_on_scratch(proc: str, image, layer, label: str) -> None:  # noqa: ANN001
+    """Run ``proc`` on a throwaway image's layer, check it succeeded, and drop the image."""
+    st, _, msg = run(proc, image, [layer])
+    check(f"{proc} on a {label} succeeds", st == Gimp.PDBStatusType.SUCCESS, msg)
+    image.delete()
+
+
 def read_text(path):
     with open(path, encoding="utf-8") as fh:
         return fh.read()
@@ -232,13 +239,7 @@ def main():
         dark = image.duplicate()
         dl = [x for x in dark.get_layers() if x.get_name() == layer.get_name()][0]
         dl.invert(False)
-        st, _, msg = run("dhi-hatch", dark, [dl])
-        check(
-            "hatch on an inverted layer succeeds (with a warning)",
-            st == Gimp.PDBStatusType.SUCCESS,
-            msg,
-        )
-        dark.delete()
+        succeeds_on_scratch("dhi-hatch", dark, dl, "hatch on an inverted layer (with a warning)")
 
     # ---- vectorise -----------------------------------------------------------------------
     if "vectorise" in CHECKS:
@@ -289,13 +290,7 @@ def main():
             pbuf = pl.get_buffer()
             pbuf.set(Gegl.Rectangle.new(0, 0, 96, 96), "Y' u8", noise)
             pbuf.flush()
-            st, _, msg = run("dhi-vectorise", photo, [pl])
-            check(
-                "photo-like layer vectorises (with a warning)",
-                st == Gimp.PDBStatusType.SUCCESS,
-                msg,
-            )
-            photo.delete()
+            succeeds_on_scratch("dhi-vectorise", photo, pl, "photo-like layer (with a warning)")
             layers_before = len(image.get_layers())
             st, vals, msg = run(
                 "dhi-vectorise", image, [layer], one_path=False, reconstruction=True, masks=True
