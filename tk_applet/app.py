@@ -706,7 +706,11 @@ class AppletApp:
         self.stage_label.configure(
             text=f"done: az {s['azimuth']:g}°, el {s['elevation']:g}°, seed {s['seed']}"
         )
-        self.say("Hatched. Click the result for another seed.")
+        warnings = reply.result.get("warnings") or []  # e.g. a contour that is mostly ink
+        if warnings:
+            self.say("Hatched, but " + " ".join(warnings), error=True)
+        else:
+            self.say("Hatched. Click the result for another seed.")
 
     # ---- the event pump -----------------------------------------------------------------
 

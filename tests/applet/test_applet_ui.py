@@ -326,6 +326,19 @@ def test_applet_bad_inputs_show_messages(xvfb: str, hatch_daemon, tmp_path: Path
         pump(root, lambda: app.contour_mode == "clipboard", what="the pasted contour")
         assert app.contour.shape[:2] == (200, 200)
         assert (app.azimuth, app.elevation) == (az, 12)
+
+        # Light lines on a dark page hatch, and the daemon's warning says to invert the layer.
+        models = {m["variant"]: m for m in app.models}
+        if models.get("dm", {}).get("available"):
+            inverted = cube_contour(200)
+            inverted[:, :, :3] = 255 - inverted[:, :, :3]  # the colours, not the alpha
+            dark = save_png(tmp_path / "dark.png", inverted)
+            app.load_contour_file(str(dark), "file")
+            pump(root, lambda: app.contour_info.get("name") == str(dark), what="the dark contour")
+            app.apply_button.invoke()
+            pump(root, lambda: app.job_ticket is None, timeout=120, what="the hatch job")
+            text = app.message.cget("text")
+            assert text.startswith("Hatched, but") and "invert the layer" in text, text
     finally:
         app.close()
 
