@@ -104,6 +104,16 @@ PAPER_MIN_CONTRAST = 16  # grey levels: the threshold's least distance below the
 PAPER_MAX_GRAIN = 24  # grey levels: a wider spread is no paper but a photo or a fill
 
 
+def _weighted_median(values: np.ndarray, counts: np.ndarray) -> float:
+    """np.median of the array holding each ``values[i]`` ``counts[i]`` times (the mean of the
+    two middle elements when their number is even)."""
+    order = np.argsort(values, kind="stable")
+    v, c = values[order], np.cumsum(counts[order])
+    n = int(c[-1])
+    lo, hi = np.searchsorted(c, [(n - 1) // 2, n // 2], side="right")
+    return float((v[lo] + v[hi]) / 2)
+
+
 def binarise(gray: np.ndarray) -> np.ndarray:
     """I: ink pixels (True), by Otsu's threshold between ink and paper, kept clear of the
     paper's own grain. With sparse ink on textured paper Otsu splits the paper's histogram
@@ -114,8 +124,11 @@ def binarise(gray: np.ndarray) -> np.ndarray:
     still gives it away: a photo (too wide a spread for paper) or a page mostly inked (its
     median lies on the ink's side of Otsu's threshold)."""
     t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    paper = float(np.median(gray))
-    grain = 1.4826 * float(np.median(np.abs(gray.astype(np.float32) - paper)))
+    # Both medians from the 256-bin histogram: sorting the pixels cost 7 ms at 512².
+    counts = np.bincount(gray.ravel(), minlength=256)
+    levels = np.arange(256, dtype=np.float64)
+    paper = _weighted_median(levels, counts)
+    grain = 1.4826 * _weighted_median(np.abs(levels - paper), counts)
     if grain <= PAPER_MAX_GRAIN and paper > t:
         t = min(t, paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST))
     return gray <= min(t, 250)
