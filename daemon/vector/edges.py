@@ -381,8 +381,9 @@ def infer_edges(
     tau = np.full(m, prm.tau)
 
     # Residual halves: sample once, skipping the discs where neighbouring edges overlap.
+    # Sampling is linear, so the ink's samples are taken once and each iteration samples only
+    # its rendering (residual = ink − rendering, at the same points).
     s = _sample(pts, pairs, prm.beta, shape) if m else None
-    half_u = half_v = None
     if s is not None:
         excl = np.maximum(radii, pen_width / 2) + 1.0
         ex_u, ex_v = excl[pairs[s.owner, 0]], excl[pairs[s.owner, 1]]
@@ -391,21 +392,20 @@ def infer_edges(
         inner |= short[s.owner]  # a pair shorter than its discs: use all of it for both halves
         half_u = inner & ((s.along_u <= s.along_v) | short[s.owner])
         half_v = inner & ((s.along_v <= s.along_u) | short[s.owner])
-    ink_f = np.ascontiguousarray(ink, dtype=np.float32)
-    # A drawn pixel is only evidence against its edge when no ink lies within a pixel of it:
-    # a chord a fraction of a pixel off a thin line, or cv2's own rounding, is not.
-    ink_near = cv2.dilate(ink_f, np.ones((3, 3), np.uint8))
+        n_u = np.maximum(np.bincount(s.owner, weights=half_u, minlength=m), 1)
+        n_v = np.maximum(np.bincount(s.owner, weights=half_v, minlength=m), 1)
+        ink_f = np.ascontiguousarray(ink, dtype=np.float32)
+        ink_at = _gather(s, ink_f)
+        # A drawn pixel is only evidence against its edge when no ink lies within a pixel of
+        # it: a chord a fraction of a pixel off a thin line, or cv2's own rounding, is not.
+        ink_near_at = _gather(s, cv2.dilate(ink_f, np.ones((3, 3), np.uint8)))
 
-    def halves(residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # The mean residual over each pair's two half-rectangles.
-        r = _gather(s, residual)
-        ru = np.bincount(s.owner, weights=r * half_u, minlength=m) / np.maximum(
-            np.bincount(s.owner, weights=half_u, minlength=m), 1
+    def halves(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # The mean of per-sample residuals over each pair's two half-rectangles.
+        return (
+            np.bincount(s.owner, weights=r * half_u, minlength=m) / n_u,
+            np.bincount(s.owner, weights=r * half_v, minlength=m) / n_v,
         )
-        rv = np.bincount(s.owner, weights=r * half_v, minlength=m) / np.maximum(
-            np.bincount(s.owner, weights=half_v, minlength=m), 1
-        )
-        return ru, rv
 
     selected: dict[bytes, list[tuple[int, int]]] = {}
 
@@ -426,9 +426,9 @@ def infer_edges(
         if m == 0:
             history.append(current)
             continue
-        rendered = render_graph(pts, current, shape, pen_width)
-        fu, fv = halves(ink_near - rendered)  # drawn, and no ink within a pixel: false positive
-        nu, nv = halves(ink_f - rendered)  # ink, and not drawn: false negative
+        drawn = _gather(s, render_graph(pts, current, shape, pen_width))
+        fu, fv = halves(ink_near_at - drawn)  # drawn, and no ink within a pixel: false positive
+        nu, nv = halves(ink_at - drawn)  # ink, and not drawn: false negative
         delta = np.where(
             np.maximum(fu, fv) < -prm.residual_margin,
             1.0,
