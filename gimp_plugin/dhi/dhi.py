@@ -300,6 +300,12 @@ def pick_layer(image: Gimp.Image, drawables: list) -> Gimp.Layer:
     return drawable
 
 
+def tell_warnings(action: str, result: dict[str, Any]) -> None:
+    """The daemon's warnings about a job that still succeeded, as GIMP messages."""
+    for warning in result.get("warnings") or []:
+        Gimp.message(f"DHI {action}: {warning}")
+
+
 def region_of(image: Gimp.Image, layer: Gimp.Layer) -> pixels.Region:
     """The selection's bounding box within the layer, or the whole layer without one."""
     ok, x, y, w, h = layer.mask_intersect()
@@ -555,8 +561,7 @@ def run_hatch(procedure, run_mode, image, drawables, config, session: Session):
     reply = client.call("hatch", args, [image_buf], timeout=timeout, on_progress=progress)
     tm.lap("daemon_call")
     progress.span(0.95, 1.0, "adding the layer")
-    for warning in reply.result.get("warnings") or []:  # e.g. a layer that is mostly ink
-        Gimp.message(f"DHI Hatch: {warning}")
+    tell_warnings("Hatch", reply.result)  # e.g. a layer that is mostly ink
     buf = result_buffer(reply, ("layer",), region)
     ink = as_rgba_ink(buf, mask)
     tm.lap("convert_out")
@@ -712,8 +717,7 @@ def run_vectorise(procedure, run_mode, image, drawables, config, session: Sessio
     progress.span(0.95, 1.0, "adding paths")
     strokes = strokes_of(reply.result)
     info = reply.result.get("info") or {}
-    for warning in info.get("warnings") or []:  # e.g. a photo rather than a line drawing
-        Gimp.message(f"DHI Vectorise: {warning}")
+    tell_warnings("Vectorise", info)  # e.g. a photo rather than a line drawing
     image.undo_group_start()
     try:
         # Vertices use the pixel-centre convention (pixel c's centre is x = c);
