@@ -39,6 +39,7 @@ from daemon.models.hatch_nets import (
     noise_masks,
 )
 from daemon.onnx_cache import OPSET
+from daemon.paper import level_paper, uneven_paper_warning
 
 INK_THRESHOLD = 0.25  # ink fraction above which a pixel counts as a drawn line
 DEFAULT_FILL = 0.55  # long side of the object's box / frame side, when the card has none
@@ -580,6 +581,7 @@ class Prepared:
     keep_lines: bool
     want_masks: bool
     texture_scale: float | None
+    uneven: float = 0.0  # how uneven the paper's lighting was before levelling (grey levels)
 
     @property
     def single_pass(self) -> bool:
@@ -606,6 +608,8 @@ def prepare_canvas(
         raise HatchInputError(
             f'variant "{model.cfg.variant}" predicts no illumination masks; use "sp" or "se"'
         )
+    # A scanned or photographed contour drawing's lamp fall-off would read as ink.
+    grey, uneven = level_paper(grey)
     ink = ink_of(grey)
     bbox = ink_bbox(ink)
     if bbox is None:
@@ -644,6 +648,7 @@ def prepare_canvas(
         keep_lines=keep_lines,
         want_masks=want_masks,
         texture_scale=texture_scale,
+        uneven=uneven,
     )
 
 
@@ -732,7 +737,7 @@ def finish_canvas(model: HatchModel, p: Prepared, out: dict[str, np.ndarray]) ->
         "frame": [frame.y0, frame.x0, frame.side],
         "working": p.res,
         "tiles": len(tile_starts(p.res, p.tile, p.tile // 4)) ** 2,
-        "warnings": canvas_warnings(p.ink),
+        "warnings": canvas_warnings(p.ink) + ([uneven_paper_warning(p.uneven)] if p.uneven else []),
     }
     return HatchResult(layer, sketch, masks, info)
 

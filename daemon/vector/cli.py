@@ -21,6 +21,12 @@ def _add_params(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--tolerance", type=float, default=0.0, help="simplify strokes to this many px (0: off)"
     )
+    g.add_argument(
+        "--no-level",
+        dest="level",
+        action="store_false",
+        help="read the page as it is, without evening out uneven paper lighting first",
+    )
 
 
 def _params(args: argparse.Namespace):
@@ -39,6 +45,7 @@ def _params(args: argparse.Namespace):
         i_max=args.i_max,
         naive=args.naive,
         tolerance=args.tolerance,
+        level=args.level,
     )
 
 

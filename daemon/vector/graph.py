@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from skimage.morphology import skeletonize
 
+from daemon.paper import level_paper, uneven_paper_warning
 from daemon.plot.strokes import graph_to_strokes
 from daemon.vector.edges import EdgeParams, infer_edges
 from daemon.vector.vertices import chain_vertices, find_vertices, island_radii
@@ -44,6 +45,7 @@ class VectorParams:
     pen_width: float | None = None  # None: estimate from the ink
     vertex_threshold: float = 0.5
     edge_threshold: float = 0.5
+    level: bool = True  # divide out uneven paper lighting first (daemon/paper.py)
 
     def edge_params(self) -> EdgeParams:
         return EdgeParams(
@@ -336,6 +338,19 @@ def vectorise_masks(
     )
 
 
+def drawing_gray(
+    image: np.ndarray, invert: bool = False, level: bool = True
+) -> tuple[np.ndarray, float]:
+    """The grey page the vectoriser reads, and how uneven its paper was (0: even, or not
+    levelled). An image of a size it refuses raises here, before any pixel work."""
+    gray = to_gray(image, invert)
+    h, w = gray.shape
+    if min(h, w) < MIN_SIDE or h * w > MAX_PIXELS:
+        check_drawing(gray)  # raises with the size message
+    # A lamp's fall-off would pass for ink under one global threshold: divide it out first.
+    return level_paper(gray) if level else (gray, 0.0)
+
+
 def vectorise(
     image: np.ndarray,
     params: VectorParams | None = None,
@@ -351,12 +366,11 @@ def vectorise(
     prm = params or VectorParams()
     say = progress or _noop
     t0 = time.perf_counter()
-    gray = to_gray(image, invert)
-    h, w = gray.shape
-    if min(h, w) < MIN_SIDE or h * w > MAX_PIXELS:
-        check_drawing(gray)  # raises with the size message before any work
+    gray, uneven = drawing_gray(image, invert, prm.level)
     ink = binarise(gray)
     warnings = check_drawing(gray, ink)
+    if uneven:
+        warnings.append(uneven_paper_warning(uneven))
     pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
     say(0.05, "segmenting")
     probs, name = _segment(gray, ink, pen, segmenter)

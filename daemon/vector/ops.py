@@ -1,7 +1,8 @@
 """Daemon operation ``vectorise``: one image buffer in, the JSON graph (and masks) out.
 
 Args (all optional): beta, tau, lam, i_max (Eqs 3.5-3.9), tolerance (stroke simplification,
-px), invert (light ink on dark paper), masks (also return the masks as a float32 buffer),
+px), invert (light ink on dark paper), level (divide out uneven paper lighting first,
+true by default), masks (also return the masks as a float32 buffer),
 naive (test all vertex pairs), segmenter ("auto" or "classical").
 Progress: "segmenting", "vertices", "edges i/i_max", "strokes".
 
@@ -30,7 +31,7 @@ from daemon.vector.graph import (
     VectorParams,
     check_drawing,
     default_segmenter,
-    to_gray,
+    drawing_gray,
     vectorise,
 )
 from daemon.vector.segment import check_weights
@@ -46,6 +47,7 @@ def params_from_args(args: dict) -> VectorParams:
         i_max=arg_int(args, "i_max", 10, 0, 100),
         tolerance=arg_float(args, "tolerance", 0.0, 0.0, 100.0),
         naive=arg_bool(args, "naive", False),
+        level=arg_bool(args, "level", True),
     )
 
 
@@ -150,7 +152,7 @@ def vectorise_batch(jobs: list[Job]) -> list[Result | Exception]:
             if req.segmenter == "classical" or net is None:
                 out[i] = run_request(job, req, req.segmenter)
                 continue
-            gray = to_gray(req.image, req.invert)
+            gray, _ = drawing_gray(req.image, req.invert, req.params.level)
             check_drawing(gray)  # a blank page or a photo is refused before the net runs
             job.progress(0.05, "segmenting")
             pending.append((i, req, gray))

@@ -84,6 +84,21 @@ def test_hatchmodel_a_canvas_mostly_inked_hatches_with_a_warning() -> None:
     assert hatch_canvas(local_model(), drawing(96, 96), hint, TEX, seed=1).info["warnings"] == []
 
 
+def test_hatchmodel_a_lamp_lit_scan_is_levelled_first(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A scanned contour drawing darkening towards one side: the shade is divided out, so the
+    # frame is fitted to the drawn circle, not to the page, and the user hears about it.
+    grey = drawing(160, 160)
+    fall = 1.0 - 0.5 * np.linspace(0.0, 1.0, 160, dtype=np.float32)[None, :]
+    lit = np.clip(grey * fall, 0, 255).astype(np.uint8)
+    clean = hatch_canvas(local_model(), grey, hint, TEX, seed=1)
+    res = hatch_canvas(local_model(), lit, hint, TEX, seed=1)
+    assert res.info["bbox"] == clean.info["bbox"]
+    assert any("lighting was uneven" in w for w in res.info["warnings"])
+    monkeypatch.setattr(infer, "level_paper", lambda g: (g, 0.0))
+    raw = hatch_canvas(local_model(), lit, hint, TEX, seed=1)
+    assert raw.info["bbox"] != clean.info["bbox"]  # the shaded half passed for ink
+
+
 def test_hatchmodel_lines_are_removed_from_the_layer() -> None:
     grey = drawing(128, 128)
     res = hatch_canvas(local_model(), grey, hint, TEX, seed=None)

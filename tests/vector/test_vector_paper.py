@@ -1,0 +1,128 @@
+"""Uneven paper lighting (daemon/paper.py): a sketch photographed under a lamp is levelled
+before the vectoriser reads it, even paper is left exactly as it is, and an ink fill wider
+than the levelling window is not mistaken for shade."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from daemon import paper
+from daemon.ops import Job
+from daemon.vector import ops
+from daemon.vector.graph import VectoriseError, VectorParams, binarise, vectorise
+from daemon.vector.metrics import dhi_drawing, evaluate, gt_drawing
+from training.lines.sample import make_sample
+
+
+def lamp(img: np.ndarray, strength: float, seed: int = 0) -> np.ndarray:
+    """A lamp off to one side: the light falls off along a random direction and away from
+    a random centre (a ramp plus a vignette), down to ``1 - strength`` of full."""
+    rng = np.random.default_rng(seed)
+    h, w = img.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32) / max(h, w)
+    th = rng.uniform(0, 2 * np.pi)
+    ramp = np.cos(th) * (xx - 0.5) + np.sin(th) * (yy - 0.5) + 0.5
+    cx, cy = rng.uniform(0.2, 0.8, 2)
+    fall = np.clip(0.6 * ramp + 0.4 * (np.hypot(xx - cx, yy - cy) / 0.7) ** 2, 0, 1)
+    return np.clip(img * (1 - strength * fall), 0, 255).astype(np.uint8)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+@pytest.fixture(scope="module")
+def drawings() -> list:
+    return [
+        make_sample(src, "val", i, size=256, pen_width=3.0)
+        for src in ("hershey", "doodle")
+        for i in range(3)
+    ]
+
+
+def test_even_paper_is_left_exactly_as_it_is(drawings):
+    for s in drawings:
+        out, spread = paper.level_paper(s.image)
+        assert out is s.image and spread == 0.0
+    white = np.full((64, 64), 255, np.uint8)
+    assert paper.level_paper(white)[0] is white
+    dark = np.full((64, 64), 20, np.uint8)  # no lit paper: its own checks speak for it
+    assert paper.level_paper(dark)[0] is dark
+    # Light lines on a dark page: the dilation finds the lines, not paper.
+    negative = lamp(255 - drawings[0].image, 0.3)
+    assert paper.level_paper(negative)[0] is negative
+
+
+def test_a_lamp_lit_page_reads_like_the_even_one(drawings):
+    raw, levelled = [], []
+    for k, s in enumerate(drawings):
+        clean = binarise(s.image)
+        lit = lamp(s.image, 0.5, seed=k)
+        raw.append(iou(binarise(lit), clean))
+        out, spread = paper.level_paper(lit)
+        assert spread > 30
+        levelled.append(iou(binarise(out), clean))
+    assert np.mean(raw) < 0.7, raw  # one global threshold takes the shade for ink
+    assert min(levelled) > 0.95, levelled
+
+
+def test_an_ink_fill_wider_than_the_window_is_not_shade(monkeypatch: pytest.MonkeyPatch):
+    img = make_sample("doodle", "val", 0, size=512, pen_width=4.0).image.copy()
+    cv2.ellipse(img, (256, 256), (130, 90), 30.0, 0, 360, 40, -1)
+    clean = binarise(img)
+    lit = lamp(img, 0.4, seed=3)
+    assert iou(binarise(paper.level_paper(lit)[0]), clean) > 0.95
+    # Without the surface's stand-in, the fill's middle would pass for dim paper and vanish.
+    monkeypatch.setattr(paper, "HOLE_RATIO", 0.0)
+    assert iou(binarise(paper.level_paper(lit)[0]), clean) < 0.8
+
+
+def test_vectorise_levels_a_lit_sketch_and_says_so():
+    s = make_sample("kanjivg", "val", 4, size=256, pen_width=3.0)
+    lit = lamp(s.image, 0.45, seed=1)
+    gt = gt_drawing(s)
+    clean = evaluate(dhi_drawing(vectorise(s.image, segmenter="classical")), gt)
+    g = vectorise(lit, segmenter="classical")
+    assert any("lighting was uneven" in w for w in g.warnings)
+    got = evaluate(dhi_drawing(g), gt)
+    assert got["vertex_f1"] >= clean["vertex_f1"] - 0.1
+    raw = vectorise(lit, VectorParams(level=False), segmenter="classical")
+    assert not any("lighting" in w for w in raw.warnings)
+    assert evaluate(dhi_drawing(raw), gt)["vertex_f1"] < got["vertex_f1"] - 0.3
+
+
+def test_a_dark_page_is_still_refused_as_dark():
+    dark = lamp(np.full((96, 96), 40, np.uint8), 0.3)
+    with pytest.raises(VectoriseError, match="invert"):
+        vectorise(dark, segmenter="classical")
+
+
+def test_the_batched_op_segments_the_levelled_page(monkeypatch: pytest.MonkeyPatch):
+    """`vectorise_batch` levels each page before its one forward pass, so each request's graph
+    stage finds its own probabilities and never segments again."""
+
+    class Net:
+        name = "seg"
+        backend = "test"
+
+        def predict_batch(self, grays):
+            from daemon.vector.graph import binarise, classical_masks
+
+            return [classical_masks(binarise(g), 3.0) for g in grays]
+
+        def predict(self, gray):
+            raise AssertionError("segmented again: the batch saw another page")
+
+    monkeypatch.setattr(ops, "default_segmenter", lambda: Net())
+    pages = [
+        lamp(make_sample("hershey", "val", i, size=128, pen_width=3.0).image, 0.5, i)
+        for i in range(2)
+    ]
+    jobs = [Job(f"j{i}", "vectorise", {}, {"image": p[:, :, None]}) for i, p in enumerate(pages)]
+    results = ops.vectorise_batch(jobs)
+    for r in results:
+        assert not isinstance(r, Exception), r
+        assert r.result["edges"]
+        assert any("lighting was uneven" in w for w in r.result["info"]["warnings"])
