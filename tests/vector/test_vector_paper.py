@@ -13,20 +13,12 @@ from daemon.ops import Job
 from daemon.vector import ops
 from daemon.vector.graph import VectoriseError, VectorParams, binarise, vectorise
 from daemon.vector.metrics import dhi_drawing, evaluate, gt_drawing
+from training.lines.augment import uneven_light
 from training.lines.sample import make_sample
 
 
 def lamp(img: np.ndarray, strength: float, seed: int = 0) -> np.ndarray:
-    """A lamp off to one side: the light falls off along a random direction and away from
-    a random centre (a ramp plus a vignette), down to ``1 - strength`` of full."""
-    rng = np.random.default_rng(seed)
-    h, w = img.shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32) / max(h, w)
-    th = rng.uniform(0, 2 * np.pi)
-    ramp = np.cos(th) * (xx - 0.5) + np.sin(th) * (yy - 0.5) + 0.5
-    cx, cy = rng.uniform(0.2, 0.8, 2)
-    fall = np.clip(0.6 * ramp + 0.4 * (np.hypot(xx - cx, yy - cy) / 0.7) ** 2, 0, 1)
-    return np.clip(img * (1 - strength * fall), 0, 255).astype(np.uint8)
+    return uneven_light(img, strength, np.random.default_rng(seed), "lamp")
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -81,3 +81,32 @@ def shade(coverage: np.ndarray, photo: Photometry, rng: np.random.Generator) -> 
     if photo.noise > 0:
         img += rng.normal(0.0, photo.noise, (h, w)).astype(np.float32)
     return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+LIGHTING = ("lamp", "patchy")
+
+
+def uneven_light(
+    img: np.ndarray, strength: float, rng: np.random.Generator, kind: str = "lamp"
+) -> np.ndarray:
+    """A scan or photo under uneven light: the page dims to ``1 - strength`` at its darkest.
+
+    "lamp": a lamp off to one side, the light falling off along a random direction and away
+    from a random centre (a ramp and a vignette). "patchy": a smooth random field (a 4x4 grid
+    of random levels, cubic-interpolated), as under several lights or a bent page. Not part
+    of the training photometry: the vectoriser and the hatcher level the paper first
+    (daemon/paper.py), and this is how their tests and benchmarks check that they do."""
+    if kind not in LIGHTING:
+        raise ValueError(f"lighting must be one of {LIGHTING}, got {kind!r}")
+    h, w = img.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32) / max(h, w)
+    if kind == "lamp":
+        th = rng.uniform(0, 2 * np.pi)
+        ramp = np.cos(th) * (xx - 0.5) + np.sin(th) * (yy - 0.5) + 0.5
+        cx, cy = rng.uniform(0.2, 0.8, 2)
+        fall = np.clip(0.6 * ramp + 0.4 * (np.hypot(xx - cx, yy - cy) / 0.7) ** 2, 0, 1)
+    else:
+        grid = rng.random((4, 4)).astype(np.float32)
+        fall = cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        fall = (fall - fall.min()) / max(1e-6, float(fall.max() - fall.min()))
+    return np.clip(img * (1.0 - strength * fall), 0, 255).astype(np.uint8)

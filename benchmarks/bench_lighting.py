@@ -1,0 +1,128 @@
+"""Uneven lighting benchmark: the vectoriser on sketches scanned or photographed under uneven
+light, with and without levelling the paper first (daemon/paper.py), in the same run.
+
+The drawings are bench_vectorise.py's (held-out test split, 512², Hershey, KanjiVG and
+doodles at pens 2, 4 and 8 px), scored by the same code (daemon/vector/metrics.py). Each is
+read as rendered ("even"), then under a lamp (a ramp and a vignette) and under patchy light
+(a smooth random field), dimming the page to 70 % and to 50 % at its darkest
+(training/lines/augment.py `uneven_light`). Rows: DHI with its U-Net as it ships (levelling
+on), DHI with `--no-level`, and Guo-Hall + sknw on the page as it is and on the levelled page
+(levelling is no part of DHI's graph method: the classic tool gains from it too). The last
+columns: how many pages a method refused (DHI: "ink covers 73 % of the image"; scored as
+an empty drawing), and how often levelling set in (never on even paper).
+
+    python benchmarks/bench_lighting.py [--per-source 8] [--out docs/vectorise_lighting.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_vectorise import drawings, guo_hall  # noqa: E402
+
+from daemon.paper import level_paper  # noqa: E402
+from daemon.vector.graph import (  # noqa: E402
+    VectoriseError,
+    VectorParams,
+    default_segmenter,
+    vectorise,
+)
+from daemon.vector.metrics import Drawing, dhi_drawing, evaluate, gt_drawing, pooled  # noqa: E402
+from training.lines.augment import uneven_light  # noqa: E402
+
+KEYS = ("junction_f1", "vertex_f1", "edge_f1", "chamfer")
+HEAD = ("junction F1", "vertex F1", "edge F1", "Chamfer px")
+CONDITIONS = (("even", None, 0.0),) + tuple(
+    (f"{kind} {int(round(100 * (1 - a)))} %", kind, a)
+    for kind in ("lamp", "patchy")
+    for a in (0.3, 0.5)
+)
+
+
+def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
+    from tqdm import tqdm
+
+    seg = default_segmenter()
+    segm = seg if seg is not None else "classical"
+    methods = {
+        "DHI (levelled, as shipped)": lambda g: dhi_drawing(vectorise(g, VectorParams(), segm)),
+        "DHI --no-level": lambda g: dhi_drawing(vectorise(g, VectorParams(level=False), segm)),
+        "Guo-Hall + sknw": guo_hall,
+        "Guo-Hall + sknw, levelled page": lambda g: guo_hall(level_paper(g)[0]),
+    }
+    samples = list(drawings(per_source, pens, ("hershey", "kanjivg", "doodle")))
+    scores: dict[tuple, list[dict]] = {}
+    levelled: dict[tuple, int] = {}
+    refused: dict[tuple, int] = {}
+    t0 = time.perf_counter()
+    for k, (pen, s) in enumerate(tqdm(samples, unit="drawing", file=sys.stderr)):
+        gt = gt_drawing(s)
+        for c, (cond, kind, strength) in enumerate(CONDITIONS):
+            # One light per drawing and condition, the same for every method.
+            rng = np.random.default_rng([k, c])
+            page = s.image if kind is None else uneven_light(s.image, strength, rng, kind)
+            levelled[(cond, pen)] = levelled.get((cond, pen), 0) + (level_paper(page)[1] > 0)
+            for name, fn in methods.items():
+                try:
+                    pred = fn(page)
+                except VectoriseError:  # "ink covers 73 % of the image": nothing drawn
+                    pred = Drawing(np.zeros((0, 2)), [], [], 0)
+                    refused[(cond, name, pen)] = refused.get((cond, name, pen), 0) + 1
+                scores.setdefault((cond, name, pen), []).append(evaluate(pred, gt))
+    lines = [
+        f"Held-out test split, 512², {per_source} drawings per source and pen "
+        f"({3 * per_source} per pen); segmenter: "
+        + (f"U-Net daemon/weights/seg.pt on {seg.backend}" if seg else "classical masks")
+        + f"; {time.perf_counter() - t0:.0f} s.",
+        "",
+        "| light | pen | method | " + " | ".join(HEAD) + " | refused | pages levelled |",
+        "|---|---|---|" + "---|" * (len(HEAD) + 2),
+    ]
+    for cond, _, _ in CONDITIONS:
+        for pen in pens:
+            n = len(scores[(cond, next(iter(methods)), pen)])
+            for name in methods:
+                agg = pooled(scores[(cond, name, pen)])
+                lines.append(
+                    f"| {cond} | {pen:g} | {name} | "
+                    + " | ".join(f"{agg[k]:.3f}" for k in KEYS)
+                    + f" | {refused.get((cond, name, pen), 0)}/{n}"
+                    + f" | {levelled[(cond, pen)]}/{n} |"
+                )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--per-source", type=int, default=8, help="drawings per source and pen")
+    parser.add_argument("--pens", type=float, nargs="+", default=[2.0, 4.0, 8.0])
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_lighting.md")
+    args = parser.parse_args(argv)
+    lines = run(args.per_source, tuple(args.pens))
+    text = "\n".join(
+        [
+            "# Vectorising under uneven light",
+            "",
+            f"`python benchmarks/bench_lighting.py --per-source {args.per_source}`",
+            "",
+            *lines,
+            "",
+        ]
+    )
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
