@@ -101,12 +101,52 @@ def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
     return lines
 
 
+def figure(path: Path, index: int = 3) -> Path:
+    """A held-out drawing under a lamp and under patchy light (rows): the page, the graph read
+    from it as it is, the levelled page, and the graph read from that (columns)."""
+    import cv2
+
+    from daemon.imageio import save_png
+    from daemon.vector.outputs import overlay_image
+    from training.lines.sample import make_sample
+
+    seg = default_segmenter()
+    segm = seg if seg is not None else "classical"
+    s = make_sample("kanjivg", "test", index, size=256, pen_width=3.0)
+    rows = []
+    for c, kind in enumerate(("lamp", "patchy")):
+        page = uneven_light(s.image, 0.5, np.random.default_rng([index, c]), kind)
+        flat = level_paper(page)[0]
+        tiles = [cv2.cvtColor(cv2.resize(page, (512, 512)), cv2.COLOR_GRAY2RGB)]
+        for img, level in ((page, False), (flat, True)):
+            try:
+                g = vectorise(img, VectorParams(level=level), segm)
+                tiles.append(overlay_image(img, g.vertices, g.edges))
+            except VectoriseError as exc:  # the unlevelled page may be refused outright
+                tile = np.full((512, 512, 3), 255, np.uint8)
+                cv2.putText(tile, str(exc)[:40], (8, 256), 0, 0.5, (200, 0, 0), 1, cv2.LINE_AA)
+                tiles.append(tile)
+            if not level:
+                tiles.append(cv2.cvtColor(cv2.resize(flat, (512, 512)), cv2.COLOR_GRAY2RGB))
+        for tile, text in zip(
+            tiles, (f"{kind}, 50 %", "read as it is", "levelled", "read levelled"), strict=True
+        ):
+            cv2.putText(tile, text, (10, 30), 0, 0.9, (0, 0, 0), 2, cv2.LINE_AA)
+        rows.append(np.concatenate(tiles, axis=1))
+    grid = np.concatenate(rows, axis=0)
+    return save_png(path, cv2.resize(grid, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--per-source", type=int, default=8, help="drawings per source and pen")
     parser.add_argument("--pens", type=float, nargs="+", default=[2.0, 4.0, 8.0])
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_lighting.md")
+    parser.add_argument(
+        "--figure", type=Path, default=ROOT / "docs" / "img" / "vector_lighting.png"
+    )
     args = parser.parse_args(argv)
+    print(f"figure: {figure(args.figure)}", file=sys.stderr)
     lines = run(args.per_source, tuple(args.pens))
     text = "\n".join(
         [
