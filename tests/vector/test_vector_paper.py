@@ -118,3 +118,27 @@ def test_the_batched_op_segments_the_levelled_page(monkeypatch: pytest.MonkeyPat
         assert not isinstance(r, Exception), r
         assert r.result["edges"]
         assert any("lighting was uneven" in w for w in r.result["info"]["warnings"])
+
+
+def test_the_cli_says_it_levelled_and_no_level_turns_it_off(tmp_path, capsys):
+    import argparse
+
+    from PIL import Image
+
+    from daemon.vector.cli import register
+
+    def cli(*argv: str) -> int:
+        parser = argparse.ArgumentParser(prog="dhi")
+        register(parser.add_subparsers(dest="command"))
+        args = parser.parse_args(list(argv))
+        return args.func(args)
+
+    page = tmp_path / "lit.png"
+    Image.fromarray(
+        lamp(make_sample("hershey", "val", 1, size=256, pen_width=3.0).image, 0.3)
+    ).save(page)
+    common = ("vectorise", str(page), "--segmenter", "classical", "--json")
+    assert cli(*common, str(tmp_path / "a.json")) == 0
+    assert "lighting was uneven" in capsys.readouterr().err
+    assert cli(*common, str(tmp_path / "b.json"), "--no-level") == 0
+    assert "lighting was uneven" not in capsys.readouterr().err
