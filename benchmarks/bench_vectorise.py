@@ -164,13 +164,13 @@ def potrace_outline(gray: np.ndarray) -> Drawing:
 # ---- the run --------------------------------------------------------------------------------
 
 
-def drawings(per_source: int, pens: tuple[float, ...], sources: tuple[str, ...]):
+def drawings(per_source: int, pens: tuple[float, ...], sources: tuple[str, ...], size: int = 512):
     from training.lines.sample import make_sample
 
     for pen in pens:
         for source in sources:
             for index in range(per_source):
-                yield pen, make_sample(source, "test", index, size=512, pen_width=pen)
+                yield pen, make_sample(source, "test", index, size=size, pen_width=pen)
 
 
 def fp32_twin(seg):  # noqa: ANN001, ANN201 - a Segmenter or None

@@ -26,6 +26,11 @@ from daemon.vector.vertices import chain_vertices, find_vertices, island_radii
 
 MIN_SIDE = 8
 MAX_PIXELS = 4096 * 4096
+# The U-Net was trained on pens of 1-10 px (ink 2·area/outline up to 14 px); a thicker pen (a
+# marker scanned at 300 dpi) is read from the page scaled down to an 8-px pen: on held-out
+# 1024² drawings at a 16-px pen, vertex F1 0.45 as it is, 0.68 scaled.
+PEN_MAX = 12.0
+PEN_WORKING = 8.0
 Progress = Callable[[float, str], None]
 
 
@@ -46,6 +51,7 @@ class VectorParams:
     vertex_threshold: float = 0.5
     edge_threshold: float = 0.5
     level: bool = True  # divide out uneven paper lighting first (daemon/paper.py)
+    rescale: bool = True  # read a page drawn with a pen over PEN_MAX px scaled down
 
     def edge_params(self) -> EdgeParams:
         return EdgeParams(
@@ -69,6 +75,7 @@ class VectorGraph:
     candidates: int = 0
     warnings: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    scale: float = 1.0  # the page was read at this fraction of its size (a thick pen)
 
     def to_json(self) -> dict[str, Any]:
         """The documented JSON schema (docs/vectorise.md), nothing more."""
@@ -338,6 +345,24 @@ def vectorise_masks(
     )
 
 
+def _to_page(g: VectorGraph, shape: tuple[int, int], ink: np.ndarray) -> VectorGraph:
+    """A graph read from the page scaled down, in the page's own pixels (pixel centres map
+    to pixel centres), with its masks at the page's size."""
+    h, w = shape
+    sx, sy = w / g.width, h / g.height
+
+    def up(p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, np.float32).reshape(-1, 2)
+        return np.stack([(p[:, 0] + 0.5) * sx - 0.5, (p[:, 1] + 0.5) * sy - 0.5], axis=1)
+
+    masks = np.stack([cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR) for m in g.masks])
+    g.scale = float(min(1 / sx, 1 / sy))
+    g.vertices, g.strokes = up(g.vertices), [up(s) for s in g.strokes]
+    g.masks, g.ink, g.width, g.height = masks, ink, w, h
+    g.pen_width = g.pen_width * (sx + sy) / 2
+    return g
+
+
 def drawing_gray(
     image: np.ndarray, invert: bool = False, level: bool = True
 ) -> tuple[np.ndarray, float]:
@@ -372,12 +397,24 @@ def vectorise(
     if uneven:
         warnings.append(uneven_paper_warning(uneven))
     pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
+    h, w = gray.shape
+    scale = PEN_WORKING / pen if prm.rescale and pen > PEN_MAX else 1.0
+    if scale < 1.0:
+        scale = max(scale, MIN_SIDE / min(h, w))  # never below the smallest page it reads
+        size = (max(MIN_SIDE, round(w * scale)), max(MIN_SIDE, round(h * scale)))
+        work = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+        work_ink, work_pen = binarise(work), pen * scale
+    else:
+        work, work_ink, work_pen = gray, ink, pen
     say(0.05, "segmenting")
-    probs, name = _segment(gray, ink, pen, segmenter)
+    probs, name = _segment(work, work_ink, work_pen, segmenter)
     t_seg = time.perf_counter() - t0
-    g = vectorise_masks(
-        gray, probs, VectorParams(**{**prm.__dict__, "pen_width": pen}), say, name, ink, warnings
+    work_prm = VectorParams(
+        **{**prm.__dict__, "pen_width": work_pen, "tolerance": prm.tolerance * scale}
     )
+    g = vectorise_masks(work, probs, work_prm, say, name, work_ink, warnings)
+    if scale < 1.0:
+        g = _to_page(g, gray.shape, ink)
     g.timings = {"segmenting": t_seg, **g.timings, "total": time.perf_counter() - t0}
     say(1.0, "done")
     return g

@@ -110,6 +110,7 @@ def run_request(
     net = default_segmenter() if graph.segmenter != "classical" else None
     result["info"] = {
         "pen_width": round(graph.pen_width, 3),
+        "scale": round(graph.scale, 4),
         "segmenter": graph.segmenter,
         "backend": getattr(net, "backend", "classical"),
         "batch": batch,
