@@ -206,3 +206,17 @@ def test_kanjivg_folder_from_the_environment(tmp_path, monkeypatch):
         monkeypatch.delenv("DHI_KANJIVG_DIR")
         for cached in (kanjivg.kanji_dir, kanjivg._strokes, kanjivg.kanji_files):
             cached.cache_clear()
+
+
+def test_faint_ink_draws_the_same_drawing_lighter_and_leaves_the_usual_scans_alone() -> None:
+    usual = make_sample("doodle", "test", 3, size=128)
+    assert np.array_equal(
+        make_sample("doodle", "test", 3, size=128, faint_share=0.0).image, usual.image
+    )
+    faint = make_sample("doodle", "test", 3, size=128, faint_share=1.0)
+    assert np.array_equal(faint.labels, usual.labels)
+    ink = usual.labels > 0
+    paper = ~ink
+    # Paper and grain as before; the ink far lighter (darkness 0.15-0.55 instead of 0.55-1).
+    assert abs(float(np.median(faint.image[paper])) - float(np.median(usual.image[paper]))) <= 1
+    assert np.median(faint.image[ink]) > np.median(usual.image[ink]) + 40

@@ -88,6 +88,8 @@ def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixt
         from_dict({"net": {"k1": "7"}})
     with pytest.raises(ConfigError, match="val_per_source = 0"):
         from_dict({"data": {"val_per_source": 0}})
+    with pytest.raises(ConfigError, match="faint_ink = 1.5 is a share"):
+        from_dict({"data": {"faint_ink": 1.5}})
     assert dhi(["train-seg", "--config", str(tmp_path / "none.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err
     (tmp_path / "broken.toml").write_text("[net\nk1 = 7")

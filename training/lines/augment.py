@@ -9,7 +9,7 @@ the rendered image only; the labels come from the clean coverage.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -57,14 +57,23 @@ class Photometry:
 CLEAN = Photometry(paper=1.0, ink=1.0, noise=0.0, texture=0.0, blur=0.0)
 
 
-def random_photometry(rng: np.random.Generator) -> Photometry:
-    return Photometry(
+FAINT_INK = (0.15, 0.55)  # ink darkness of a light pencil sketch (the usual range: 0.55-1)
+
+
+def random_photometry(rng: np.random.Generator, faint_share: float = 0.0) -> Photometry:
+    """A scan's look; with ``faint_share`` > 0, that share of drawings has faint ink (a light
+    pencil on the same paper, grain and blur). The draws for ``faint_share`` = 0 are the ones
+    the held-out splits were generated with, so their images never change."""
+    photo = Photometry(
         paper=float(rng.uniform(0.82, 1.0)),
         ink=float(rng.uniform(0.55, 1.0)),
         noise=float(rng.uniform(0.0, 0.035)),
         texture=float(rng.uniform(0.0, 0.04)),
         blur=float(rng.uniform(0.3, 0.9)) if rng.random() < 0.5 else 0.0,
     )
+    if faint_share > 0 and rng.random() < faint_share:
+        photo = replace(photo, ink=float(rng.uniform(*FAINT_INK)))
+    return photo
 
 
 def shade(coverage: np.ndarray, photo: Photometry, rng: np.random.Generator) -> np.ndarray:

@@ -72,6 +72,7 @@ def make_sample(
     pen_width: float | None = None,
     augment: bool = True,
     seed: int = 0,
+    faint_share: float = 0.0,
 ) -> LineSample:
     if size < 16:
         raise SampleError(f"canvas size {size} is too small: use at least 16 px")
@@ -90,7 +91,7 @@ def make_sample(
     strokes = fit_inside(strokes, size, width)
     widths = [width_profile(s, width, rng if augment else None) for s in strokes]
     cover = coverage(strokes, size, widths)
-    photo = random_photometry(rng) if augment else CLEAN
+    photo = random_photometry(rng, faint_share) if augment else CLEAN
     image = shade(cover, photo, rng)
     vertices, edges, kinds = find_graph(strokes, width)
     labels = label_map(cover, disc_vertices(vertices, kinds), width)

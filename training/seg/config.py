@@ -48,6 +48,9 @@ class DataConfig:
     # training step on one crop, so reusing it for several crops speeds training up.
     crops_per_sample: int = 1
     freq_samples: int = 64  # samples used to estimate class frequencies (Eq. 3.2)
+    # Share of training drawings in faint ink (a light pencil; training/lines/augment.py
+    # FAINT_INK). Validation and test keep the usual scans.
+    faint_ink: float = 0.0
 
 
 @dataclass
@@ -153,6 +156,8 @@ def validate(cfg: TrainConfig) -> None:
     ):
         if not value >= low or (low == 0.0 and value == 0.0):
             raise ConfigError(f"{section}.{key} = {value} is out of range (must be > 0)")
+    if not 0.0 <= cfg.data.faint_ink <= 1.0:
+        raise ConfigError(f"data.faint_ink = {cfg.data.faint_ink} is a share: it must be in [0, 1]")
     if cfg.data.workers < 0:
         raise ConfigError(f"data.workers = {cfg.data.workers} must be >= 0")
     if cfg.data.crop > cfg.data.size:

@@ -49,6 +49,7 @@ class LinesDataset(Dataset):
         seed: int = 0,
         augment: bool = True,
         crops_per_sample: int = 1,
+        faint_share: float = 0.0,
     ) -> None:
         check_split(split)
         if crops_per_sample < 1:
@@ -61,6 +62,7 @@ class LinesDataset(Dataset):
         self.size, self.crop, self.seed, self.augment = size, crop, seed, augment
         self.epoch = 0
         self.crops_per_sample = crops_per_sample
+        self.faint_share = faint_share
         self._last: tuple[tuple[int, int], LineSample] | None = None  # per worker process
 
     def set_epoch(self, epoch: int) -> None:
@@ -73,7 +75,13 @@ class LinesDataset(Dataset):
         source = self.sources[i % len(self.sources)]
         index = drawing_index(source, self.epoch, i // len(self.sources), self.length)
         return make_sample(
-            source, self.split, index, self.size, augment=self.augment, seed=self.seed + self.epoch
+            source,
+            self.split,
+            index,
+            self.size,
+            augment=self.augment,
+            seed=self.seed + self.epoch,
+            faint_share=self.faint_share,
         )
 
     def _drawing(self, i: int) -> LineSample:

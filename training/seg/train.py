@@ -257,6 +257,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         cfg.data.crop,
         seed=cfg.run.seed,
         crops_per_sample=cfg.data.crops_per_sample,
+        faint_share=cfg.data.faint_ink,
     )
     sampler = EpochSampler(len(ds), cfg.run.seed, distributed, cfg.data.crops_per_sample)
     val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
