@@ -76,6 +76,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--budget", default="", help="training budget to print under the table")
     p.add_argument("--grid", type=int, default=6, help="columns of the qualitative grid (0 = none)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument(
+        "--faint-ink",
+        type=float,
+        default=0.0,
+        help="share of the drawings rendered in faint ink, a light pencil (default 0: the split "
+        "as it is)",
+    )
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser(

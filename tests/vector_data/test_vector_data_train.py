@@ -154,6 +154,12 @@ def test_eval_seg_scores_the_shipped_weights_by_name(tmp_path: Path) -> None:
     ev = json.loads((out / "metrics.json").read_text())
     assert ev["models"][0]["origin"] == "weights:seg"
     assert 0.5 < ev["models"][0]["metrics"]["all"]["miou"] <= 1.0
+    faint = tmp_path / "f"
+    args = ["eval-seg", "seg", "--per-source", "1", "--grid", "0", "--faint-ink", "1"]
+    assert dhi([*args, "--out", str(faint)]) == 0
+    fv = json.loads((faint / "metrics.json").read_text())
+    assert fv["faint_ink"] == 1.0 and "faint ink" in (faint / "table.md").read_text()
+    assert dhi([*args[:-1], "1.5", "--out", str(faint)]) == 2
 
 
 @pytest.mark.slow

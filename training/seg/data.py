@@ -116,7 +116,12 @@ class LinesDataset(Dataset):
 
 
 def fixed_set(
-    split: str, per_source: int, sources: Sequence[str], size: int = 256, seed: int = 1234
+    split: str,
+    per_source: int,
+    sources: Sequence[str],
+    size: int = 256,
+    seed: int = 1234,
+    faint_share: float = 0.0,
 ) -> list[LineSample]:
     """A fixed list of whole samples (validation / test): same images every time."""
     check_sources(sources)
@@ -125,7 +130,7 @@ def fixed_set(
             f"the {split} set needs at least 1 sample per source, not {per_source}"
         )
     return [
-        make_sample(src, split, i, size, augment=True, seed=seed)
+        make_sample(src, split, i, size, augment=True, seed=seed, faint_share=faint_share)
         for src in sources
         for i in range(per_source)
     ]

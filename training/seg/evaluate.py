@@ -164,14 +164,19 @@ def table_md(
 
 
 def evaluate_models(
-    refs: list[str], split: str, per_source: int, sources: list[str], seed: int = 1234
+    refs: list[str],
+    split: str,
+    per_source: int,
+    sources: list[str],
+    seed: int = 1234,
+    faint_share: float = 0.0,
 ) -> tuple[list[LineSample], list[tuple[Candidate, dict[str, dict[str, float]], np.ndarray]]]:
     from tqdm import tqdm
 
     from training.seg.data import fixed_set
 
     cands = [load_candidate(r) for r in refs]  # fail on a bad model before the slow part
-    samples = fixed_set(split, per_source, sources, seed=seed)
+    samples = fixed_set(split, per_source, sources, seed=seed, faint_share=faint_share)
     images = np.stack([s.image for s in samples])
     results = []
     for cand in tqdm(cands, desc="eval-seg", unit="model", disable=len(cands) < 2):
@@ -198,22 +203,30 @@ def run_eval(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    faint = float(getattr(args, "faint_ink", 0.0))
+    if not 0.0 <= faint <= 1.0:
+        print(f"dhi eval-seg: --faint-ink {faint} is a share: use 0..1", file=sys.stderr)
+        return 2
     torch.set_num_threads(max(1, getattr(args, "threads", 1)))
     refs = args.models or ["seg"]
     try:
-        samples, results = evaluate_models(refs, args.split, args.per_source, sources)
+        samples, results = evaluate_models(
+            refs, args.split, args.per_source, sources, faint_share=faint
+        )
     except (EvalError, DataConfigError, ValueError) as exc:
         print(f"dhi eval-seg: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    table = table_md([(c, g) for c, g, _ in results], args.budget, len(samples), args.split)
+    split = args.split if not faint else f"{args.split}, {faint:.0%} of it in faint ink"
+    table = table_md([(c, g) for c, g, _ in results], args.budget, len(samples), split)
     (out / "table.md").write_text(table)
     payload = {
         "split": args.split,
         "samples": len(samples),
         "per_source": args.per_source,
         "sources": sources,
+        "faint_ink": faint,
         "models": [
             {
                 "label": c.label,
