@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_vectorise import drawings, guo_hall  # noqa: E402
+from bench_vectorise import drawings, guo_hall, write_report  # noqa: E402
 
 from daemon.paper import level_paper  # noqa: E402
 from daemon.vector.graph import (  # noqa: E402
@@ -148,19 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(f"figure: {figure(args.figure)}", file=sys.stderr)
     lines = run(args.per_source, tuple(args.pens))
-    text = "\n".join(
-        [
-            "# Vectorising under uneven light",
-            "",
-            f"`python benchmarks/bench_lighting.py --per-source {args.per_source}`",
-            "",
-            *lines,
-            "",
-        ]
-    )
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    write_report(args.out, "Vectorising under uneven light", "bench_lighting.py", argv, lines)
     return 0
 
 

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_vectorise import drawings, guo_hall  # noqa: E402
+from bench_vectorise import drawings, guo_hall, write_report  # noqa: E402
 
 from daemon.vector.graph import VectorParams, default_segmenter, vectorise  # noqa: E402
 from daemon.vector.metrics import dhi_drawing, evaluate, gt_drawing, pooled  # noqa: E402
@@ -84,19 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_thick_pens.md")
     args = parser.parse_args(argv)
     lines = run(args.per_source, tuple(args.pens), args.size)
-    text = "\n".join(
-        [
-            "# Vectorising thick pens",
-            "",
-            f"`python benchmarks/bench_thick_pens.py --per-source {args.per_source}`",
-            "",
-            *lines,
-            "",
-        ]
-    )
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    write_report(args.out, "Vectorising thick pens", "bench_thick_pens.py", argv, lines)
     return 0
 
 

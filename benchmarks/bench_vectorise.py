@@ -356,6 +356,16 @@ def speed_table(targets=(50, 200, 500)) -> list[str]:
     return lines
 
 
+def write_report(out: Path, title: str, script: str, argv: list[str] | None, body: list[str]):
+    """Print a benchmark's Markdown report, headed by the command that made it, and save it."""
+    cmd = " ".join([f"python benchmarks/{script}", *(sys.argv[1:] if argv is None else argv)])
+    text = "\n".join([f"# {title}", "", f"`{cmd}`", "", *body]) + "\n"
+    print(text)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--per-source", type=int, default=3, help="drawings per source and pen")
@@ -369,8 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         "--full", action="store_true", help="also time naive inference at 500 vertices (minutes)"
     )
     args = parser.parse_args(argv)
-    cmd = " ".join(["python benchmarks/bench_vectorise.py", *(argv or sys.argv[1:])])
-    lines = ["# Vectoriser benchmark", "", f"`{cmd}`", ""]
+    lines: list[str] = []
     sources = tuple(x for x in args.sources.split(",") if x)
     bad = [x for x in sources if x not in ("hershey", "kanjivg", "doodle")]
     if bad or not sources:
@@ -378,11 +387,7 @@ def main(argv: list[str] | None = None) -> int:
     lines += quality_table(args.per_source, tuple(args.pens), sources)
     if not args.no_speed:
         lines += speed_table((50, 200, 500) if args.full else (50, 200))
-    text = "\n".join(lines) + "\n"
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    print(f"wrote {args.out}")
+    write_report(args.out, "Vectoriser benchmark", "bench_vectorise.py", argv, lines)
     return 0
 
 
