@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_vectorise import drawings, guo_hall, write_report  # noqa: E402
+from bench_vectorise import drawings, guo_hall, split_header, write_report  # noqa: E402
 
 from daemon.paper import level_paper  # noqa: E402
 from daemon.vector.graph import (  # noqa: E402
@@ -79,10 +79,7 @@ def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
                     refused[(cond, name, pen)] = refused.get((cond, name, pen), 0) + 1
                 scores.setdefault((cond, name, pen), []).append(evaluate(pred, gt))
     lines = [
-        f"Held-out test split, 512², {per_source} drawings per source and pen "
-        f"({3 * per_source} per pen); segmenter: "
-        + (f"U-Net daemon/weights/seg.pt on {seg.backend}" if seg else "classical masks")
-        + f"; {time.perf_counter() - t0:.0f} s.",
+        split_header(512, per_source, seg, time.perf_counter() - t0),
         "",
         "| light | pen | method | " + " | ".join(HEAD) + " | refused | pages levelled |",
         "|---|---|---|" + "---|" * (len(HEAD) + 2),

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_vectorise import drawings, guo_hall, write_report  # noqa: E402
+from bench_vectorise import drawings, guo_hall, split_header, write_report  # noqa: E402
 
 from daemon.vector.graph import VectorParams, default_segmenter, vectorise  # noqa: E402
 from daemon.vector.metrics import dhi_drawing, evaluate, gt_drawing, pooled  # noqa: E402
@@ -56,10 +56,7 @@ def run(per_source: int, pens: tuple[float, ...], size: int) -> list[str]:
         for name, fn in methods.items():
             scores.setdefault((name, pen), []).append(evaluate(fn(s), gt))
     lines = [
-        f"Held-out test split, {size}², {per_source} drawings per source and pen "
-        f"({3 * per_source} per pen); segmenter: "
-        + (f"U-Net daemon/weights/seg.pt on {seg.backend}" if seg else "classical masks")
-        + f"; {time.perf_counter() - t0:.0f} s.",
+        split_header(size, per_source, seg, time.perf_counter() - t0),
         "",
         "| pen | method | " + " | ".join(HEAD) + " | read at scale |",
         "|---|---|" + "---|" * (len(HEAD) + 1),

@@ -356,6 +356,15 @@ def speed_table(targets=(50, 200, 500)) -> list[str]:
     return lines
 
 
+def split_header(size: int, per_source: int, seg, seconds: float) -> str:  # noqa: ANN001
+    """The first line of a robustness report: which drawings, which net, how long."""
+    net = f"U-Net daemon/weights/seg.pt on {seg.backend}" if seg else "classical masks"
+    return (
+        f"Held-out test split, {size}², {per_source} drawings per source and pen "
+        f"({3 * per_source} per pen); segmenter: {net}; {seconds:.0f} s."
+    )
+
+
 def write_report(out: Path, title: str, script: str, argv: list[str] | None, body: list[str]):
     """Print a benchmark's Markdown report, headed by the command that made it, and save it."""
     cmd = " ".join([f"python benchmarks/{script}", *(sys.argv[1:] if argv is None else argv)])
