@@ -1,17 +1,20 @@
-"""Uneven lighting benchmark: the vectoriser on sketches scanned or photographed under uneven
-light, with and without levelling the paper first (daemon/paper.py), in the same run.
+"""Scan conditions benchmark: the vectoriser on sketches scanned or photographed under uneven
+light, with and without levelling the paper first (daemon/paper.py), and on light pencil
+sketches (faint ink), in the same run.
 
 The drawings are bench_vectorise.py's (held-out test split, 512², Hershey, KanjiVG and
 doodles at pens 2, 4 and 8 px), scored by the same code (daemon/vector/metrics.py). Each is
 read as rendered ("even"), then under a lamp (a ramp and a vignette) and under patchy light
 (a smooth random field), dimming the page to 70 % and to 50 % at its darkest
-(training/lines/augment.py `uneven_light`). Rows: DHI with its U-Net as it ships (levelling
-on), DHI with `--no-level`, and Guo-Hall + sknw on the page as it is and on the levelled page
+(training/lines/augment.py `uneven_light`), and drawn again from the same strokes, paper,
+grain and blur in faint ink (darkness 0.15-0.55 instead of 0.55-1, augment.py `FAINT_INK`),
+so the ground truth is the same. Rows: DHI with its U-Net as it ships (levelling on), DHI
+with `--no-level`, and Guo-Hall + sknw on the page as it is and on the levelled page
 (levelling is no part of DHI's graph method: the classic tool gains from it too). The last
-columns: how many pages a method refused (DHI: "ink covers 73 % of the image"; scored as
-an empty drawing), and how often levelling set in (never on even paper).
+columns: how many pages a method refused (DHI: "ink covers 73 % of the image", or "the page
+is blank"; scored as an empty drawing), and how often levelling set in (never on even paper).
 
-    python benchmarks/bench_lighting.py [--per-source 8] [--out docs/vectorise_lighting.md]
+    python benchmarks/bench_scans.py [--per-source 8] [--out docs/vectorise_scans.md]
 """
 
 from __future__ import annotations
@@ -41,15 +44,21 @@ from training.lines.augment import uneven_light  # noqa: E402
 
 KEYS = ("junction_f1", "vertex_f1", "edge_f1", "chamfer")
 HEAD = ("junction F1", "vertex F1", "edge F1", "Chamfer px")
-CONDITIONS = (("even", None, 0.0),) + tuple(
-    (f"{kind} {int(round(100 * (1 - a)))} %", kind, a)
-    for kind in ("lamp", "patchy")
-    for a in (0.3, 0.5)
+CONDITIONS = (
+    (("even", None, 0.0),)
+    + tuple(
+        (f"{kind} {int(round(100 * (1 - a)))} %", kind, a)
+        for kind in ("lamp", "patchy")
+        for a in (0.3, 0.5)
+    )
+    + (("faint ink", "faint", 0.0),)
 )
 
 
 def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
     from tqdm import tqdm
+
+    from training.lines.sample import make_sample
 
     seg = default_segmenter()
     segm = seg if seg is not None else "classical"
@@ -69,12 +78,18 @@ def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
         for c, (cond, kind, strength) in enumerate(CONDITIONS):
             # One light per drawing and condition, the same for every method.
             rng = np.random.default_rng([k, c])
-            page = s.image if kind is None else uneven_light(s.image, strength, rng, kind)
+            if kind == "faint":  # the same drawing, paper and grain, in faint ink
+                index = k % per_source
+                page = make_sample(s.source, "test", index, 512, pen, faint_share=1.0).image
+            elif kind is None:
+                page = s.image
+            else:
+                page = uneven_light(s.image, strength, rng, kind)
             levelled[(cond, pen)] = levelled.get((cond, pen), 0) + (level_paper(page)[1] > 0)
             for name, fn in methods.items():
                 try:
                     pred = fn(page)
-                except VectoriseError:  # "ink covers 73 % of the image": nothing drawn
+                except VectoriseError:  # "ink covers 73 %", "the page is blank": nothing drawn
                     pred = Drawing(np.zeros((0, 2)), [], [], 0)
                     refused[(cond, name, pen)] = refused.get((cond, name, pen), 0) + 1
                 scores.setdefault((cond, name, pen), []).append(evaluate(pred, gt))
@@ -138,14 +153,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--per-source", type=int, default=8, help="drawings per source and pen")
     parser.add_argument("--pens", type=float, nargs="+", default=[2.0, 4.0, 8.0])
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_lighting.md")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "vectorise_scans.md")
     parser.add_argument(
         "--figure", type=Path, default=ROOT / "docs" / "img" / "vector_lighting.png"
     )
     args = parser.parse_args(argv)
     print(f"figure: {figure(args.figure)}", file=sys.stderr)
     lines = run(args.per_source, tuple(args.pens))
-    write_report(args.out, "Vectorising under uneven light", "bench_lighting.py", argv, lines)
+    write_report(args.out, "Vectorising real scans", "bench_scans.py", argv, lines)
     return 0
 
 
