@@ -3,8 +3,9 @@
 A drawing on paper is ``lighting × reflectance``. DHI's binarisation and both nets assume
 the paper is one grey level (with grain); a lamp's fall-off or a phone's vignetting makes
 one side of the page darker than light ink on the other, and a global threshold then takes
-the dark side for ink (on the validation drawings, a fall-off to 70 % of the light cost
-the vectoriser nine tenths of its vertex F1). So the lighting is estimated and divided out:
+the dark side for ink (on held-out drawings at a 4-px pen, a lamp's fall-off to 70 % of the
+light cut the vectoriser's vertex F1 from 0.75 to 0.10; benchmarks/bench_scans.py). So the
+lighting is estimated and divided out:
 
 1. At about 128 px on the short side, a grey dilation (max filter) over 1/14 of the page
    wipes out the lines, which are thinner than that, and leaves the paper's brightness.
