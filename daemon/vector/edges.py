@@ -249,6 +249,34 @@ def blocked_pairs(points: np.ndarray, pairs: np.ndarray, rho: float) -> np.ndarr
     return out
 
 
+def drop_spurs(
+    points: np.ndarray, edges: list[tuple[int, int]], min_length: float
+) -> list[tuple[int, int]]:
+    """Remove the stroke ends that hang off a junction by less than ``min_length`` along
+    their chain: where three strokes meet, their inks bulge out of the junction, and the
+    trace can run a bulge shorter than a pen width out to an end of its own."""
+    pts = np.asarray(points, np.float64)
+    adj: dict[int, list[int]] = {}
+    for a, b in edges:
+        adj.setdefault(a, []).append(b)
+        adj.setdefault(b, []).append(a)
+    removed: set[tuple[int, int]] = set()
+    for start in [v for v, nb in adj.items() if len(nb) == 1]:
+        chain, prev, cur, length = [], -1, start, 0.0
+        while True:
+            nxt = [v for v in adj[cur] if v != prev]
+            if not nxt:
+                break
+            length += float(np.hypot(*(pts[nxt[0]] - pts[cur])))
+            chain.append((min(cur, nxt[0]), max(cur, nxt[0])))
+            prev, cur = cur, nxt[0]
+            if len(adj[cur]) != 2 or length >= min_length:
+                break
+        if len(adj[cur]) >= 3 and length < min_length:
+            removed.update(chain)
+    return [e for e in edges if (min(e), max(e)) not in removed] if removed else edges
+
+
 def drop_shortcuts(
     points: np.ndarray, edges: list[tuple[int, int]], corridor: float
 ) -> list[tuple[int, int]]:

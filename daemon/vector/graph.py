@@ -21,7 +21,7 @@ from skimage.morphology import skeletonize
 
 from daemon.paper import level_paper, uneven_paper_warning
 from daemon.plot.strokes import graph_to_strokes
-from daemon.vector.edges import EdgeParams, infer_edges
+from daemon.vector.edges import EdgeParams, drop_spurs, infer_edges
 from daemon.vector.vertices import chain_vertices, find_vertices, island_radii
 
 MIN_SIDE = 8
@@ -304,6 +304,8 @@ def vectorise_masks(
         n_islands=len(verts),
         chain_links=chain.links,
     )
+    # A bulge of ink shorter than a pen width where strokes meet is no stroke end.
+    er.edges = drop_spurs(points, er.edges, pen)
     timings["edges"] = time.perf_counter() - t1
     # Chain vertices that no edge kept are not part of the drawing (islands stay: dots).
     used = np.zeros(len(points), bool)

@@ -296,3 +296,17 @@ def test_vector_feedback_keeps_edges_that_lie_on_thin_ink():
             if near_ink[pts[:, 1], pts[:, 0]].mean() > 0.9:
                 dropped.append((source, index, a, b))
     assert not dropped, dropped
+
+
+def test_vector_a_spur_shorter_than_the_pen_at_a_junction_is_dropped():
+    from daemon.vector.edges import drop_spurs
+
+    # A T: arms of 30 px, and at the junction (0) a 5-px stub (4) and, elsewhere, a 20-px end.
+    pts = np.array([[50, 50], [20, 50], [80, 50], [50, 80], [50, 45], [80, 70]], float)
+    edges = [(0, 1), (0, 2), (0, 3), (0, 4), (2, 5)]
+    kept = drop_spurs(pts, edges, min_length=8.0)
+    assert (0, 4) not in kept and len(kept) == 4  # the stub under a pen width goes
+    assert (2, 5) in kept  # an end hanging off a corner (degree 2 there) is a stroke's end
+    assert drop_spurs(pts, edges, min_length=4.0) == edges  # a pen of 4: the stub is a stroke
+    # A lone segment and a path keep their ends.
+    assert drop_spurs(pts, [(1, 0), (0, 2)], 100.0) == [(1, 0), (0, 2)]
