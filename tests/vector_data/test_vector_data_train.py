@@ -186,6 +186,11 @@ def test_fine_tuning_starts_from_shipped_weights_and_records_them(tmp_path: Path
     card = export(ft_dir / "run" / "best.pt", "tinyseg2", None, "tiny ft", tmp_path / "w")
     assert card["init_from"]["sha256"] == shipped["sha256"]
     assert card["init_from"]["command"] == "tiny"
+    # Shipped over the weights it started from (as a new daemon/weights/seg.pt is), the card
+    # still names those weights, not itself.
+    over = export(ft_dir / "run" / "best.pt", "tinyseg", None, "tiny ft", tmp_path / "w")
+    assert over["init_from"]["sha256"] == shipped["sha256"] != over["sha256"]
+    assert over["init_from"]["command"] == "tiny"
     (tmp_path / "w" / "tinyseg.pt").write_bytes(b"broken")
     with pytest.raises(checkpoint.CheckpointError, match="shipped weights"):
         checkpoint.load_init(tmp_path / "w" / "tinyseg.pt")

@@ -64,13 +64,17 @@ def export(
     ck_path: Path, name: str, eval_json: Path | None, command: str, out_dir: Path = WEIGHTS_DIR
 ) -> dict[str, Any]:
     ck = checkpoint.load(ck_path)
+    cfg = ck.get("config", {})
+    # Read what the run started from before writing: fine-tuning the shipped weights and
+    # exporting over them would otherwise describe the new file as its own parent.
+    init = cfg.get("run", {}).get("init_from")
+    parent = {"init_from": parent_training(Path(init))} if init else {}
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["model"].items()}
     out_dir.mkdir(parents=True, exist_ok=True)
     pt = out_dir / f"{name}.pt"
     torch.save(state, pt)
     if pt.stat().st_size > MAX_BYTES:
         raise SystemExit(f"{pt} is {pt.stat().st_size / 1e6:.1f} MB, over the 10 MB limit")
-    cfg = ck.get("config", {})
     metrics: dict[str, Any] = {"validation_best": ck.get("best", {})}
     if eval_json is not None:
         ev = json.loads(eval_json.read_text())
@@ -97,6 +101,7 @@ def export(
             "canvas": cfg.get("data", {}).get("size"),
             "train_crop": cfg.get("data", {}).get("crop"),
             "pen_width_px": [1.0, 10.0],
+            "faint_ink_share": cfg.get("data", {}).get("faint_ink", 0.0),
             "splits": "seeded by source drawing id (training.lines.splits)",
         },
         "training": {
@@ -111,11 +116,7 @@ def export(
         "command": command,
         "commit": git_commit(),
         # A fine-tuned run starts from another run's weights: record that run too.
-        **(
-            {"init_from": parent_training(Path(init))}
-            if (init := cfg.get("run", {}).get("init_from"))
-            else {}
-        ),
+        **parent,
         "metrics": metrics,
         "targets": {
             k: {"goal": v, "measured": overall.get(k), "met": bool(overall.get(k, 0) >= v)}
