@@ -38,8 +38,9 @@ def test_a_thick_pen_graph_comes_back_in_page_pixels():
 
 @has_net
 def test_thick_pens_read_scaled_beat_read_as_they_are():
+    # A 24-px pen at 1024²: far past the 1-10 px the net was trained on.
     samples = [
-        make_sample(src, "val", i, size=1024, pen_width=16.0)
+        make_sample(src, "val", i, size=1024, pen_width=24.0)
         for src in ("kanjivg", "doodle")
         for i in range(2)
     ]
@@ -48,4 +49,4 @@ def test_thick_pens_read_scaled_beat_read_as_they_are():
         gt = gt_drawing(s)
         scaled.append(evaluate(dhi_drawing(vectorise(s.image)), gt))
         raw.append(evaluate(dhi_drawing(vectorise(s.image, VectorParams(rescale=False))), gt))
-    assert pooled(scaled)["vertex_f1"] > pooled(raw)["vertex_f1"] + 0.1
+    assert pooled(scaled)["vertex_f1"] > pooled(raw)["vertex_f1"] + 0.3
