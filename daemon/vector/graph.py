@@ -28,7 +28,7 @@ MIN_SIDE = 8
 MAX_PIXELS = 4096 * 4096
 # The U-Net was trained on pens of 1-10 px (ink 2·area/outline up to 14 px); a thicker pen (a
 # marker scanned at 300 dpi) is read from the page scaled down to an 8-px pen: on held-out
-# 1024² drawings, vertex F1 0.49 -> 0.60 at a 16-px pen, 0.21 -> 0.57 at 24 px
+# 1024² drawings, vertex F1 0.50 -> 0.60 at a 16-px pen, 0.21 -> 0.57 at 24 px
 # (benchmarks/bench_thick_pens.py).
 PEN_MAX = 12.0
 PEN_WORKING = 8.0
