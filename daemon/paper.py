@@ -67,9 +67,11 @@ def _robust_surface(values: np.ndarray) -> np.ndarray:
     return py @ c @ px.T  # separable: sum of coef · y^j · x^i over the grid
 
 
-def _spread(values: np.ndarray) -> tuple[float, float]:
-    lo, hi = np.percentile(values, [2, 98])
-    return float(lo), float(hi)
+def _lit_unevenly(values: np.ndarray) -> tuple[bool, float, float]:
+    """Whether a paper estimate is bright enough to be paper and uneven enough to level,
+    with its level (98th percentile) and spread (98th - 2nd)."""
+    lo, hi = (float(v) for v in np.percentile(values, [2, 98]))
+    return hi >= MIN_PAPER and hi - lo > UNEVEN_LEVELS, hi, hi - lo
 
 
 def _dilated_paper(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -92,25 +94,17 @@ def _small_field(dilated: np.ndarray, side: int) -> np.ndarray:
     return cv2.GaussianBlur(field, (0, 0), side / 2)
 
 
-def paper_field(gray: np.ndarray) -> np.ndarray:
-    """The paper's brightness under the lines, at the image's size (float32)."""
-    h, w = gray.shape
-    _, dilated, side = _dilated_paper(gray)
-    return cv2.resize(_small_field(dilated, side), (w, h), interpolation=cv2.INTER_LINEAR)
-
-
 def level_paper(gray: np.ndarray) -> tuple[np.ndarray, float]:
     """``gray`` with uneven lighting divided out, and how uneven the paper was (the spread
     of its brightness in grey levels). Even paper comes back as the same array, with 0."""
     if gray.ndim != 2 or min(gray.shape) < 8:
         return gray, 0.0
     page, dilated, side = _dilated_paper(gray)
-    lo, hi = _spread(dilated)
-    if hi < MIN_PAPER or hi - lo <= UNEVEN_LEVELS:  # even paper (ink patches only widen this)
+    if not _lit_unevenly(dilated)[0]:  # even paper (ink patches only widen this spread)
         return gray, 0.0
     small = _small_field(dilated, side)
-    lo, hi = _spread(small)
-    if hi < MIN_PAPER or hi - lo <= UNEVEN_LEVELS:
+    uneven, hi, spread = _lit_unevenly(small)
+    if not uneven:
         return gray, 0.0
     # Most of a drawing is paper, as bright as the field; on a dark page with light lines
     # the dilation finds the lines instead, and most of the page lies far below it.
@@ -119,7 +113,7 @@ def level_paper(gray: np.ndarray) -> tuple[np.ndarray, float]:
     h, w = gray.shape
     field = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
     out = gray.astype(np.float32) * (hi / np.maximum(field, 1.0))
-    return np.clip(out + 0.5, 0, 255).astype(np.uint8), hi - lo
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8), spread
 
 
 def uneven_paper_warning(spread: float) -> str:
