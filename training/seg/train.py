@@ -396,6 +396,12 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         if main:
             checkpoint.save(last_path, payload())
             _plots(out)
+        if distributed:
+            import torch.distributed as dist
+
+            # The other ranks wait while rank 0 writes: tearing the process group down under
+            # a peer that is still busy aborted a rank at exit (SIGABRT) now and then.
+            dist.barrier()
         return best
     except KeyboardInterrupt:
         if main:
