@@ -40,7 +40,7 @@ from daemon.vector.graph import (  # noqa: E402
     vectorise,
 )
 from daemon.vector.metrics import Drawing, dhi_drawing, evaluate, gt_drawing, pooled  # noqa: E402
-from training.lines.augment import uneven_light  # noqa: E402
+from training.lines.augment import HardLooks, uneven_light  # noqa: E402
 
 KEYS = ("junction_f1", "vertex_f1", "edge_f1", "chamfer")
 HEAD = ("junction F1", "vertex F1", "edge F1", "Chamfer px")
@@ -80,7 +80,9 @@ def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
             rng = np.random.default_rng([k, c])
             if kind == "faint":  # the same drawing, paper and grain, in faint ink
                 index = k % per_source
-                page = make_sample(s.source, "test", index, 512, pen, faint_share=1.0).image
+                page = make_sample(
+                    s.source, "test", index, 512, pen, looks=HardLooks(faint_ink=1.0)
+                ).image
             elif kind is None:
                 page = s.image
             else:

@@ -83,6 +83,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="share of the drawings rendered in faint ink, a light pencil (default 0: the split "
         "as it is)",
     )
+    p.add_argument(
+        "--uneven-light",
+        type=float,
+        default=0.0,
+        help="share of the drawings photographed under a lamp, then levelled as the vectoriser "
+        "levels a page (default 0)",
+    )
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser(

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from training.lines import labels as L
+from training.lines.augment import HardLooks
 from training.lines.sample import SOURCES, SampleError, make_sample
 from training.lines.splits import SplitError
 
@@ -211,12 +213,42 @@ def test_kanjivg_folder_from_the_environment(tmp_path, monkeypatch):
 def test_faint_ink_draws_the_same_drawing_lighter_and_leaves_the_usual_scans_alone() -> None:
     usual = make_sample("doodle", "test", 3, size=128)
     assert np.array_equal(
-        make_sample("doodle", "test", 3, size=128, faint_share=0.0).image, usual.image
+        make_sample("doodle", "test", 3, size=128, looks=HardLooks(faint_ink=0.0)).image,
+        usual.image,
     )
-    faint = make_sample("doodle", "test", 3, size=128, faint_share=1.0)
+    faint = make_sample("doodle", "test", 3, size=128, looks=HardLooks(faint_ink=1.0))
     assert np.array_equal(faint.labels, usual.labels)
     ink = usual.labels > 0
     paper = ~ink
     # Paper and grain as before; the ink far lighter (darkness 0.15-0.55 instead of 0.55-1).
     assert abs(float(np.median(faint.image[paper])) - float(np.median(usual.image[paper]))) <= 1
     assert np.median(faint.image[ink]) > np.median(usual.image[ink]) + 40
+
+
+def test_a_lit_drawing_is_levelled_as_the_daemon_would_see_it() -> None:
+    """HardLooks.uneven_light: the same drawing under a lamp, then levelled by the daemon's
+    own step. The paper comes out even again (the training net sees what levelling leaves),
+    the labels are unchanged, and a share of 0 leaves the split's images alone."""
+    from daemon.paper import level_paper
+    from training.lines.augment import uneven_light
+
+    usual = make_sample("hershey", "test", 5, size=256)
+    assert np.array_equal(
+        make_sample("hershey", "test", 5, size=256, looks=HardLooks(uneven_light=0.0)).image,
+        usual.image,
+    )
+    lit = make_sample("hershey", "test", 5, size=256, looks=HardLooks(uneven_light=1.0))
+    assert np.array_equal(lit.labels, usual.labels)
+    paper = cv2.erode((usual.labels == 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+
+    def spread(img: np.ndarray) -> float:  # paper's brightness across the page, blurred
+        smooth = cv2.blur(img.astype(np.float32), (31, 31))
+        lo, hi = np.percentile(smooth[paper], [2, 98])
+        return float(hi - lo)
+
+    raw = uneven_light(usual.image, 0.5, np.random.default_rng(0))
+    assert spread(raw) > 2 * spread(usual.image)  # what the lamp alone does
+    assert spread(lit.image) < spread(usual.image) + 8  # levelled again
+    assert level_paper(lit.image)[1] == 0.0  # nothing left for the daemon to level
+    with pytest.raises(ValueError, match="uneven_light = 1.2 is a share"):
+        HardLooks(uneven_light=1.2)

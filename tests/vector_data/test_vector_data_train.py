@@ -90,6 +90,8 @@ def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixt
         from_dict({"data": {"val_per_source": 0}})
     with pytest.raises(ConfigError, match="faint_ink = 1.5 is a share"):
         from_dict({"data": {"faint_ink": 1.5}})
+    with pytest.raises(ConfigError, match="uneven_light = -0.1 is a share"):
+        from_dict({"data": {"uneven_light": -0.1}})
     assert dhi(["train-seg", "--config", str(tmp_path / "none.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err
     (tmp_path / "broken.toml").write_text("[net\nk1 = 7")
@@ -160,6 +162,11 @@ def test_eval_seg_scores_the_shipped_weights_by_name(tmp_path: Path) -> None:
     fv = json.loads((faint / "metrics.json").read_text())
     assert fv["faint_ink"] == 1.0 and "faint ink" in (faint / "table.md").read_text()
     assert dhi([*args[:-1], "1.5", "--out", str(faint)]) == 2
+    lit = tmp_path / "l"
+    args = ["eval-seg", "seg", "--per-source", "1", "--grid", "0", "--uneven-light", "1"]
+    assert dhi([*args, "--out", str(lit)]) == 0
+    lv = json.loads((lit / "metrics.json").read_text())
+    assert lv["uneven_light"] == 1.0 and "lit unevenly" in (lit / "table.md").read_text()
 
 
 @pytest.mark.slow

@@ -58,6 +58,29 @@ CLEAN = Photometry(paper=1.0, ink=1.0, noise=0.0, texture=0.0, blur=0.0)
 
 
 FAINT_INK = (0.15, 0.55)  # ink darkness of a light pencil sketch (the usual range: 0.55-1)
+LIT_STRENGTH = (0.2, 0.55)  # how far a lamp dims the page at its darkest (training draws)
+
+
+@dataclass(frozen=True)
+class HardLooks:
+    """Shares of drawings given a look the usual scan photometry lacks (0 = none).
+
+    Their random draws come after the usual ones and only when a share is above 0, so with
+    both at 0 a split's images are the ones it was always generated with."""
+
+    faint_ink: float = 0.0  # a light pencil (FAINT_INK) on the usual paper, grain and blur
+    # Photographed under a lamp (LIT_STRENGTH), then levelled as the vectoriser and the
+    # hatcher level a page (daemon/paper.py): the net learns what levelling leaves behind.
+    uneven_light: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("faint_ink", "uneven_light"):
+            share = getattr(self, name)
+            if not 0.0 <= share <= 1.0:
+                raise ValueError(f"{name} = {share} is a share of the drawings: use 0..1")
+
+
+USUAL = HardLooks()
 
 
 def random_photometry(rng: np.random.Generator, faint_share: float = 0.0) -> Photometry:
@@ -119,3 +142,11 @@ def uneven_light(
         fall = cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
         fall = (fall - fall.min()) / max(1e-6, float(fall.max() - fall.min()))
     return np.clip(img * (1.0 - strength * fall), 0, 255).astype(np.uint8)
+
+
+def lit_and_levelled(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A scan under a lamp, as the vectoriser sees it once it has levelled the paper."""
+    from daemon.paper import level_paper  # the daemon's own step, not a copy of it
+
+    lit = uneven_light(img, float(rng.uniform(*LIT_STRENGTH)), rng, "lamp")
+    return level_paper(lit)[0]

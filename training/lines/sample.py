@@ -14,7 +14,10 @@ import numpy as np
 from training.lines import doodles, hershey, kanjivg
 from training.lines.augment import (
     CLEAN,
+    USUAL,
+    HardLooks,
     apply_geometry,
+    lit_and_levelled,
     random_geometry,
     random_photometry,
     shade,
@@ -72,7 +75,7 @@ def make_sample(
     pen_width: float | None = None,
     augment: bool = True,
     seed: int = 0,
-    faint_share: float = 0.0,
+    looks: HardLooks = USUAL,
 ) -> LineSample:
     if size < 16:
         raise SampleError(f"canvas size {size} is too small: use at least 16 px")
@@ -91,8 +94,10 @@ def make_sample(
     strokes = fit_inside(strokes, size, width)
     widths = [width_profile(s, width, rng if augment else None) for s in strokes]
     cover = coverage(strokes, size, widths)
-    photo = random_photometry(rng, faint_share) if augment else CLEAN
+    photo = random_photometry(rng, looks.faint_ink) if augment else CLEAN
     image = shade(cover, photo, rng)
+    if augment and looks.uneven_light > 0 and rng.random() < looks.uneven_light:
+        image = lit_and_levelled(image, rng)
     vertices, edges, kinds = find_graph(strokes, width)
     labels = label_map(cover, disc_vertices(vertices, kinds), width)
     return LineSample(

@@ -51,6 +51,8 @@ class DataConfig:
     # Share of training drawings in faint ink (a light pencil; training/lines/augment.py
     # FAINT_INK). Validation and test keep the usual scans.
     faint_ink: float = 0.0
+    # Share photographed under a lamp and then levelled as the daemon levels a page.
+    uneven_light: float = 0.0
 
 
 @dataclass
@@ -156,8 +158,10 @@ def validate(cfg: TrainConfig) -> None:
     ):
         if not value >= low or (low == 0.0 and value == 0.0):
             raise ConfigError(f"{section}.{key} = {value} is out of range (must be > 0)")
-    if not 0.0 <= cfg.data.faint_ink <= 1.0:
-        raise ConfigError(f"data.faint_ink = {cfg.data.faint_ink} is a share: it must be in [0, 1]")
+    for key in ("faint_ink", "uneven_light"):
+        share = getattr(cfg.data, key)
+        if not 0.0 <= share <= 1.0:
+            raise ConfigError(f"data.{key} = {share} is a share: it must be in [0, 1]")
     if cfg.data.workers < 0:
         raise ConfigError(f"data.workers = {cfg.data.workers} must be >= 0")
     if cfg.data.crop > cfg.data.size:

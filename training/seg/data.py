@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from training.lines.augment import USUAL, HardLooks
 from training.lines.sample import SOURCES, LineSample, make_sample
 from training.lines.splits import check_split, stable_seed
 
@@ -49,7 +50,7 @@ class LinesDataset(Dataset):
         seed: int = 0,
         augment: bool = True,
         crops_per_sample: int = 1,
-        faint_share: float = 0.0,
+        looks: HardLooks = USUAL,
     ) -> None:
         check_split(split)
         if crops_per_sample < 1:
@@ -62,7 +63,7 @@ class LinesDataset(Dataset):
         self.size, self.crop, self.seed, self.augment = size, crop, seed, augment
         self.epoch = 0
         self.crops_per_sample = crops_per_sample
-        self.faint_share = faint_share
+        self.looks = looks
         self._last: tuple[tuple[int, int], LineSample] | None = None  # per worker process
 
     def set_epoch(self, epoch: int) -> None:
@@ -81,7 +82,7 @@ class LinesDataset(Dataset):
             self.size,
             augment=self.augment,
             seed=self.seed + self.epoch,
-            faint_share=self.faint_share,
+            looks=self.looks,
         )
 
     def _drawing(self, i: int) -> LineSample:
@@ -121,7 +122,7 @@ def fixed_set(
     sources: Sequence[str],
     size: int = 256,
     seed: int = 1234,
-    faint_share: float = 0.0,
+    looks: HardLooks = USUAL,
 ) -> list[LineSample]:
     """A fixed list of whole samples (validation / test): same images every time."""
     check_sources(sources)
@@ -130,7 +131,7 @@ def fixed_set(
             f"the {split} set needs at least 1 sample per source, not {per_source}"
         )
     return [
-        make_sample(src, split, i, size, augment=True, seed=seed, faint_share=faint_share)
+        make_sample(src, split, i, size, augment=True, seed=seed, looks=looks)
         for src in sources
         for i in range(per_source)
     ]

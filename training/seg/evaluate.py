@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from training.lines.augment import USUAL, HardLooks
 from training.lines.sample import SOURCES, LineSample
 
 PEN_BANDS = (
@@ -169,14 +170,14 @@ def evaluate_models(
     per_source: int,
     sources: list[str],
     seed: int = 1234,
-    faint_share: float = 0.0,
+    looks: HardLooks = USUAL,
 ) -> tuple[list[LineSample], list[tuple[Candidate, dict[str, dict[str, float]], np.ndarray]]]:
     from tqdm import tqdm
 
     from training.seg.data import fixed_set
 
     cands = [load_candidate(r) for r in refs]  # fail on a bad model before the slow part
-    samples = fixed_set(split, per_source, sources, seed=seed, faint_share=faint_share)
+    samples = fixed_set(split, per_source, sources, seed=seed, looks=looks)
     images = np.stack([s.image for s in samples])
     results = []
     for cand in tqdm(cands, desc="eval-seg", unit="model", disable=len(cands) < 2):
@@ -203,22 +204,30 @@ def run_eval(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    faint = float(getattr(args, "faint_ink", 0.0))
-    if not 0.0 <= faint <= 1.0:
-        print(f"dhi eval-seg: --faint-ink {faint} is a share: use 0..1", file=sys.stderr)
+    try:
+        looks = HardLooks(
+            float(getattr(args, "faint_ink", 0.0)), float(getattr(args, "uneven_light", 0.0))
+        )
+    except ValueError as exc:
+        print(f"dhi eval-seg: {exc}", file=sys.stderr)
         return 2
     torch.set_num_threads(max(1, getattr(args, "threads", 1)))
     refs = args.models or ["seg"]
     try:
-        samples, results = evaluate_models(
-            refs, args.split, args.per_source, sources, faint_share=faint
-        )
+        samples, results = evaluate_models(refs, args.split, args.per_source, sources, looks=looks)
     except (EvalError, DataConfigError, ValueError) as exc:
         print(f"dhi eval-seg: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    split = args.split if not faint else f"{args.split}, {faint:.0%} of it in faint ink"
+    split = args.split + "".join(
+        f", {share:.0%} of it {what}"
+        for share, what in (
+            (looks.faint_ink, "in faint ink"),
+            (looks.uneven_light, "lit unevenly, levelled"),
+        )
+        if share
+    )
     table = table_md([(c, g) for c, g, _ in results], args.budget, len(samples), split)
     (out / "table.md").write_text(table)
     payload = {
@@ -226,7 +235,8 @@ def run_eval(args: argparse.Namespace) -> int:
         "samples": len(samples),
         "per_source": args.per_source,
         "sources": sources,
-        "faint_ink": faint,
+        "faint_ink": looks.faint_ink,
+        "uneven_light": looks.uneven_light,
         "models": [
             {
                 "label": c.label,

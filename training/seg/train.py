@@ -28,6 +28,7 @@ from torch.utils.data import DataLoader, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
 from daemon.models.seg_unet import NetSpec, SegUNet, image_to_tensor
+from training.lines.augment import HardLooks
 from training.lines.sample import LineSample
 from training.seg import checkpoint
 from training.seg.config import TrainConfig
@@ -257,7 +258,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         cfg.data.crop,
         seed=cfg.run.seed,
         crops_per_sample=cfg.data.crops_per_sample,
-        faint_share=cfg.data.faint_ink,
+        looks=HardLooks(cfg.data.faint_ink, cfg.data.uneven_light),
     )
     sampler = EpochSampler(len(ds), cfg.run.seed, distributed, cfg.data.crops_per_sample)
     val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
