@@ -379,21 +379,29 @@ def drawing_gray(
     return level_paper(gray) if level else (gray, 0.0)
 
 
-def vectorise(
-    image: np.ndarray,
-    params: VectorParams | None = None,
-    segmenter: Any = "auto",
-    invert: bool = False,
-    progress: Progress | None = None,
-) -> VectorGraph:
-    """Decoded image -> VectorGraph; raises VectoriseError for input that is no drawing.
+@dataclass
+class WorkingPage:
+    """What the vectoriser reads from an image: the grey page (levelled), its ink, pen and
+    warnings, and the copy the net segments: the page itself, or for a pen thicker than
+    PEN_MAX the page scaled down to a PEN_WORKING pen (``scale`` < 1)."""
 
-    ``segmenter``: "auto" (the shipped U-Net if present, else classical), "classical",
-    None (classical), or an object with ``predict(gray) -> (3, H, W)``.
-    """
+    gray: np.ndarray
+    ink: np.ndarray
+    pen: float
+    warnings: list[str]
+    scale: float
+    work: np.ndarray
+    work_ink: np.ndarray
+    work_pen: float
+
+
+def working_page(
+    image: np.ndarray, params: VectorParams | None = None, invert: bool = False
+) -> WorkingPage:
+    """Check, level and binarise an image, and choose the scale it is read at; raises
+    VectoriseError for input that is no drawing. The batched daemon op calls it too, so the
+    net segments exactly the copy the graph stage then reads."""
     prm = params or VectorParams()
-    say = progress or _noop
-    t0 = time.perf_counter()
     gray, uneven = drawing_gray(image, invert, prm.level)
     ink = binarise(gray)
     warnings = check_drawing(gray, ink)
@@ -406,18 +414,37 @@ def vectorise(
         scale = max(scale, MIN_SIDE / min(h, w))  # never below the smallest page it reads
         size = (max(MIN_SIDE, round(w * scale)), max(MIN_SIDE, round(h * scale)))
         work = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-        work_ink, work_pen = binarise(work), pen * scale
-    else:
-        work, work_ink, work_pen = gray, ink, pen
+        return WorkingPage(gray, ink, pen, warnings, scale, work, binarise(work), pen * scale)
+    return WorkingPage(gray, ink, pen, warnings, 1.0, gray, ink, pen)
+
+
+def vectorise(
+    image: np.ndarray,
+    params: VectorParams | None = None,
+    segmenter: Any = "auto",
+    invert: bool = False,
+    progress: Progress | None = None,
+    page: WorkingPage | None = None,
+) -> VectorGraph:
+    """Decoded image -> VectorGraph; raises VectoriseError for input that is no drawing.
+
+    ``segmenter``: "auto" (the shipped U-Net if present, else classical), "classical",
+    None (classical), or an object with ``predict(gray) -> (3, H, W)``. ``page``: the
+    image's ``working_page``, when the caller has it already.
+    """
+    prm = params or VectorParams()
+    say = progress or _noop
+    t0 = time.perf_counter()
+    pg = page if page is not None else working_page(image, prm, invert)
     say(0.05, "segmenting")
-    probs, name = _segment(work, work_ink, work_pen, segmenter)
+    probs, name = _segment(pg.work, pg.work_ink, pg.work_pen, segmenter)
     t_seg = time.perf_counter() - t0
     work_prm = VectorParams(
-        **{**prm.__dict__, "pen_width": work_pen, "tolerance": prm.tolerance * scale}
+        **{**prm.__dict__, "pen_width": pg.work_pen, "tolerance": prm.tolerance * pg.scale}
     )
-    g = vectorise_masks(work, probs, work_prm, say, name, work_ink, warnings)
-    if scale < 1.0:
-        g = _to_page(g, gray.shape, ink)
+    g = vectorise_masks(pg.work, probs, work_prm, say, name, pg.work_ink, pg.warnings)
+    if pg.scale < 1.0:
+        g = _to_page(g, pg.gray.shape, pg.ink)
     g.timings = {"segmenting": t_seg, **g.timings, "total": time.perf_counter() - t0}
     say(1.0, "done")
     return g

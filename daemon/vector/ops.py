@@ -29,10 +29,10 @@ from daemon.vector.graph import (
     MAX_PIXELS,
     VectoriseError,
     VectorParams,
-    check_drawing,
+    WorkingPage,
     default_segmenter,
-    drawing_gray,
     vectorise,
+    working_page,
 )
 from daemon.vector.segment import check_weights
 
@@ -94,12 +94,17 @@ class Segmented:
 
 
 def run_request(
-    job: Job, req: VectoriseRequest, segmenter: Any, batch: int = 1, seg_s: float = 0.0
+    job: Job,
+    req: VectoriseRequest,
+    segmenter: Any,
+    batch: int = 1,
+    seg_s: float = 0.0,
+    page: WorkingPage | None = None,
 ) -> Result:
     """The graph stage of one request (and its segmentation, unless `segmenter` carries the
     batch's output); `seg_s` is the batch's forward pass, counted in this request's timings."""
     try:
-        graph = vectorise(req.image, req.params, segmenter, req.invert, job.progress)
+        graph = vectorise(req.image, req.params, segmenter, req.invert, job.progress, page)
     except VectoriseError as exc:
         raise BadInput(str(exc)) from None
     timings = dict(graph.timings)
@@ -146,28 +151,30 @@ def vectorise_batch(jobs: list[Job]) -> list[Result | Exception]:
     one by one (daemon/workers.py `execute`)."""
     out: list[Result | Exception | None] = [None] * len(jobs)
     net = default_segmenter()
-    pending: list[tuple[int, VectoriseRequest, np.ndarray]] = []
+    pending: list[tuple[int, VectoriseRequest, WorkingPage]] = []
     for i, job in enumerate(jobs):
         try:
             req = parse_vectorise(job)
             if req.segmenter == "classical" or net is None:
                 out[i] = run_request(job, req, req.segmenter)
                 continue
-            gray, _ = drawing_gray(req.image, req.invert, req.params.level)
-            check_drawing(gray)  # a blank page or a photo is refused before the net runs
+            # A blank page or a photo is refused before the net runs; a thick pen's page is
+            # segmented at the scale its graph stage reads it (once, not twice).
+            page = working_page(req.image, req.params, req.invert)
             job.progress(0.05, "segmenting")
-            pending.append((i, req, gray))
+            pending.append((i, req, page))
         except VectoriseError as exc:
             out[i] = BadInput(str(exc))
         except Exception as exc:  # noqa: BLE001 - this job's error, not the batch's
             out[i] = exc
     if pending:
         t0 = time.perf_counter()
-        probs = net.predict_batch([gray for _, _, gray in pending])
+        probs = net.predict_batch([page.work for _, _, page in pending])
         seg_s = time.perf_counter() - t0
-        for (i, req, gray), p in zip(pending, probs, strict=True):
+        for (i, req, page), p in zip(pending, probs, strict=True):
             try:
-                out[i] = run_request(jobs[i], req, Segmented(net, gray, p), len(pending), seg_s)
+                seg = Segmented(net, page.work, p)
+                out[i] = run_request(jobs[i], req, seg, len(pending), seg_s, page)
             except Exception as exc:  # noqa: BLE001
                 out[i] = exc
     return [r if r is not None else RuntimeError("no result") for r in out]

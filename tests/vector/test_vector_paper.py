@@ -92,8 +92,9 @@ def test_a_dark_page_is_still_refused_as_dark():
 
 
 def test_the_batched_op_segments_the_levelled_page(monkeypatch: pytest.MonkeyPatch):
-    """`vectorise_batch` levels each page before its one forward pass, so each request's graph
-    stage finds its own probabilities and never segments again."""
+    """`vectorise_batch` levels each page before its one forward pass, and segments a thick
+    pen's page at the scale its graph stage reads it, so each request's graph stage finds its
+    own probabilities and never segments again."""
 
     class Net:
         name = "seg"
@@ -112,12 +113,18 @@ def test_the_batched_op_segments_the_levelled_page(monkeypatch: pytest.MonkeyPat
         lamp(make_sample("hershey", "val", i, size=128, pen_width=3.0).image, 0.5, i)
         for i in range(2)
     ]
-    jobs = [Job(f"j{i}", "vectorise", {}, {"image": p[:, :, None]}) for i, p in enumerate(pages)]
-    results = ops.vectorise_batch(jobs)
-    for r in results:
+    thick = make_sample("kanjivg", "val", 1, size=256, pen_width=20.0).image
+    jobs = [
+        Job(f"j{i}", "vectorise", {}, {"image": p[:, :, None]})
+        for i, p in enumerate([*pages, thick])
+    ]
+    *lit, marker = ops.vectorise_batch(jobs)
+    for r in lit:
         assert not isinstance(r, Exception), r
         assert r.result["edges"]
         assert any("lighting was uneven" in w for w in r.result["info"]["warnings"])
+    assert not isinstance(marker, Exception), marker
+    assert marker.result["edges"] and marker.result["info"]["scale"] < 0.5
 
 
 def test_the_cli_says_it_levelled_and_no_level_turns_it_off(tmp_path, capsys):
