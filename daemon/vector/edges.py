@@ -277,6 +277,157 @@ def drop_spurs(
     return [e for e in edges if (min(e), max(e)) not in removed] if removed else edges
 
 
+def _adjacency(edges: list[tuple[int, int]]) -> dict[int, set[int]]:
+    adj: dict[int, set[int]] = {}
+    for a, b in edges:
+        adj.setdefault(a, set()).add(b)
+        adj.setdefault(b, set()).add(a)
+    return adj
+
+
+def _edge_list(adj: dict[int, set[int]]) -> list[tuple[int, int]]:
+    return sorted({(min(a, b), max(a, b)) for a, nb in adj.items() for b in nb if a != b})
+
+
+def _walk(
+    pts: np.ndarray, adj: dict[int, set[int]], start: int, first: int, limit: float, stop: int
+) -> tuple[list[int], float]:
+    """The chain from ``start`` through ``first``, up to ``limit`` px or the first vertex that
+    is no plain chain vertex (degree other than 2, or an island: index below ``stop``)."""
+    path, prev, cur, length = [start], start, first, 0.0
+    while True:
+        length += float(np.hypot(*(pts[cur] - pts[prev])))
+        path.append(cur)
+        if length >= limit or len(adj[cur]) != 2 or cur < stop:
+            return path, length
+        prev, cur = cur, next(x for x in adj[cur] if x != prev)
+
+
+def _along(pts: np.ndarray, path: list[int], s: float) -> np.ndarray:
+    """The point ``s`` px along a polyline of vertices (its end if it is shorter)."""
+    q = pts[path]
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+    s = min(s, float(cum[-1]))
+    return np.array([np.interp(s, cum, q[:, 0]), np.interp(s, cum, q[:, 1])])
+
+
+def join_hidden_junctions(
+    points: np.ndarray,
+    edges: list[tuple[int, int]],
+    n_islands: int,
+    max_gap: float,
+    max_turn: float = 35.0,
+) -> list[tuple[int, int]]:
+    """Give a junction back to the vertex island that marked it.
+
+    Where a stroke leaves another at a shallow angle (or retraces it for a while), their inks
+    run as one line past the junction, so the trace forks only where they part, up to many
+    pen widths on. The segmenter may still mark the junction (an island), which the graph then
+    runs straight through with degree 2. An island of degree 2 that is no corner (its two
+    edges turn by less than ``max_turn`` degrees: a corner is why an island has degree 2)
+    with a traced fork (no island) along its chain within ``max_gap`` px takes the fork's
+    branches, and the merged stretch between them goes."""
+    pts = np.asarray(points, np.float64)
+    adj = _adjacency(edges)
+    cos_max = np.cos(np.radians(180.0 - max_turn))
+    changed = False
+    for v in range(n_islands):
+        nb = sorted(adj.get(v, ()))
+        if len(nb) != 2:
+            continue
+        d0, d1 = pts[nb[0]] - pts[v], pts[nb[1]] - pts[v]
+        if float(d0 @ d1) > cos_max * float(np.hypot(*d0) * np.hypot(*d1)):
+            continue  # a corner
+        best: tuple[float, list[int]] | None = None
+        for first in nb:
+            path, length = _walk(pts, adj, v, first, max_gap, n_islands)
+            end = path[-1]
+            is_fork = end >= n_islands and len(adj[end]) >= 3 and length <= max_gap
+            if is_fork and (best is None or length < best[0]):
+                best = (length, path)
+        if best is None:
+            continue
+        path = best[1]
+        fork = path[-1]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            adj[a].discard(b)
+            adj[b].discard(a)
+        for x in list(adj[fork]):
+            adj[x].discard(fork)
+            adj[x].add(v)
+            adj[v].add(x)
+        adj[fork] = set()
+        changed = True
+    return _edge_list(adj) if changed else edges
+
+
+def move_forks_back(
+    points: np.ndarray,
+    edges: list[tuple[int, int]],
+    n_islands: int,
+    pen: float,
+    max_shift: float,
+    max_angle: float = 30.0,
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Move a traced fork whose two branches part at a shallow angle back to where the
+    branches' lines meet on the trunk.
+
+    The same merged inks as in ``join_hidden_junctions``, when no island marked the junction:
+    the trace forks where the inks part. Each branch's direction is read between 1/2 and 1
+    ``reach`` along it (past the bend of the skeleton at the fork); where two branches run
+    within ``max_angle`` degrees of each other and the third leaves the other way, the lines
+    through them meet on the trunk (within pen/2 + 2 px of it) at most ``max_shift`` px
+    back; the fork moves there and the trunk's chain vertices it passes go. A fork that an
+    island marked stays: the segmenter saw the junction there."""
+    pts = np.asarray(points, np.float64).copy()
+    adj = _adjacency(edges)
+    reach = max(4.0 * pen, 10.0)
+    cos_max = np.cos(np.radians(max_angle))
+    changed = False
+    for f in [v for v, nb in adj.items() if v >= n_islands and len(nb) == 3]:
+        branches = [_walk(pts, adj, f, x, reach, n_islands)[0] for x in sorted(adj[f])]
+        dirs, anchors = [], []
+        for b in branches:
+            p1 = _along(pts, b, reach / 2)
+            d = _along(pts, b, reach) - p1
+            n = float(np.hypot(*d))
+            dirs.append(d / n if n > 1e-6 else np.zeros(2))
+            anchors.append(p1)
+        pairs = [(float(dirs[i] @ dirs[k]), i, k) for i in range(3) for k in range(i + 1, 3)]
+        c, i, k = max(pairs)
+        if c <= cos_max:
+            continue
+        back = -(dirs[i] + dirs[k])
+        back /= max(1e-9, float(np.hypot(*back)))
+        trunk, length = _walk(pts, adj, f, branches[3 - i - k][1], max_shift + reach, n_islands)
+        leave = _along(pts, trunk, min(reach, 2 * pen + 4)) - pts[f]
+        if not float(leave @ back) >= 0.7 * float(np.hypot(*leave)) > 0.0:
+            continue  # the trunk does not leave the other way
+        m = np.array([dirs[i], -dirs[k]]).T
+        if abs(float(np.linalg.det(m))) < 1e-6:
+            continue
+        meet = anchors[i] + np.linalg.solve(m, anchors[k] - anchors[i])[0] * dirs[i]
+        shift = float((meet - pts[f]) @ back)
+        if not 0.0 < shift <= max_shift or length <= shift + 1.0:
+            continue
+        new = _along(pts, trunk, shift)
+        if float(np.hypot(*(new - meet))) > pen / 2 + 2:
+            continue
+        q = pts[trunk]
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+        cut = int(np.searchsorted(cum, shift, side="right"))  # trunk[cut] lies beyond it
+        for a, b in zip(trunk[:cut], trunk[1 : cut + 1], strict=True):
+            adj[a].discard(b)
+            adj[b].discard(a)
+        pts[f] = new
+        adj[f].add(trunk[cut])
+        adj[trunk[cut]].add(f)
+        changed = True
+    if not changed:
+        return np.asarray(points), edges
+    return pts.astype(np.asarray(points).dtype), _edge_list(adj)
+
+
 def drop_shortcuts(
     points: np.ndarray, edges: list[tuple[int, int]], corridor: float
 ) -> list[tuple[int, int]]:

@@ -21,7 +21,13 @@ from skimage.morphology import skeletonize
 
 from daemon.paper import level_paper, uneven_paper_warning
 from daemon.plot.strokes import graph_to_strokes
-from daemon.vector.edges import EdgeParams, drop_spurs, infer_edges
+from daemon.vector.edges import (
+    EdgeParams,
+    drop_spurs,
+    infer_edges,
+    join_hidden_junctions,
+    move_forks_back,
+)
 from daemon.vector.vertices import chain_vertices, find_vertices, island_radii
 
 MIN_SIDE = 8
@@ -32,6 +38,10 @@ MAX_PIXELS = 4096 * 4096
 # (benchmarks/bench_thick_pens.py).
 PEN_MAX = 12.0
 PEN_WORKING = 8.0
+# How far past a junction merged inks may carry the trace's fork, in pen widths (+4 px):
+# chosen on the validation split (docs/vectorise.md, "Session 12").
+FORK_GAP_PENS = 12.0  # an island the line runs straight through, to a fork along its chain
+FORK_SHIFT_PENS = 6.0  # a fork with no island, moved back to where its branches meet
 Progress = Callable[[float, str], None]
 
 
@@ -306,6 +316,9 @@ def vectorise_masks(
     )
     # A bulge of ink shorter than a pen width where strokes meet is no stroke end.
     er.edges = drop_spurs(points, er.edges, pen)
+    # Strokes whose inks run together past a junction fork late: give the junction back.
+    er.edges = join_hidden_junctions(points, er.edges, len(verts), FORK_GAP_PENS * pen + 4)
+    points, er.edges = move_forks_back(points, er.edges, len(verts), pen, FORK_SHIFT_PENS * pen + 4)
     timings["edges"] = time.perf_counter() - t1
     # Chain vertices that no edge kept are not part of the drawing (islands stay: dots).
     used = np.zeros(len(points), bool)

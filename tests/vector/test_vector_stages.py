@@ -310,3 +310,55 @@ def test_vector_a_spur_shorter_than_the_pen_at_a_junction_is_dropped():
     assert drop_spurs(pts, edges, min_length=4.0) == edges  # a pen of 4: the stub is a stroke
     # A lone segment and a path keep their ends.
     assert drop_spurs(pts, [(1, 0), (0, 2)], 100.0) == [(1, 0), (0, 2)]
+
+
+def _shallow_fork(pen: int, angle: float, marked: bool):
+    """A stroke leaving a vertical line at (80, 50) at ``angle`` degrees: their inks run as
+    one line for 20-30 px past the junction, so the trace forks only where they part. With
+    ``marked`` the masks have the junction's vertex disc (as the segmenter may), else not."""
+    from vector_helpers import draw
+
+    from daemon.vector.graph import masks_from_labels, vectorise_masks
+    from daemon.vector.metrics import degrees
+
+    t = np.tan(np.radians(angle))
+    ends = [(80, 10), (80, 150), (80 + 100 * t, 150)]
+    img, lab = draw(
+        [[ends[0], ends[1]], [(80, 50), ends[2]]], ends + ([(80, 50)] if marked else []), 160, pen
+    )
+    g = vectorise_masks(img, masks_from_labels(lab))
+    return g.vertices[degrees(len(g.vertices), g.edges) >= 3]
+
+
+@pytest.mark.parametrize("pen, angle", [(2, 10), (3, 14), (4, 12), (6, 12)])
+def test_vector_a_junction_marked_where_inks_run_together_gets_its_fork(pen, angle):
+    """join_hidden_junctions: the fork 20-32 px down the merged ink moves to the island."""
+    junctions = _shallow_fork(pen, angle, marked=True)
+    assert len(junctions) == 1 and np.hypot(*(junctions[0] - (80, 50))) < 1.0
+
+
+@pytest.mark.parametrize("pen, angle", [(3, 14), (4, 12), (6, 12)])
+def test_vector_an_unmarked_shallow_fork_moves_back_to_where_its_branches_meet(pen, angle):
+    """move_forks_back: with no island there, the fork comes back from 20-32 px to within a
+    pen width and 2 px of the true junction."""
+    junctions = _shallow_fork(pen, angle, marked=False)
+    assert len(junctions) == 1 and np.hypot(*(junctions[0] - (80, 50))) < pen + 2
+
+
+def test_vector_fork_rules_leave_corners_and_wide_forks_alone():
+    from daemon.vector.edges import join_hidden_junctions, move_forks_back
+
+    # Island 0 is a corner (90 degrees) with a fork 3 along its chain: a corner stays one.
+    pts = np.array([[0, 0], [-20, 0], [0, 10], [0, 20], [-5, 40], [5, 40]], float)
+    edges = [(0, 1), (0, 2), (2, 3), (3, 4), (3, 5)]
+    assert join_hidden_junctions(pts, edges, n_islands=2, max_gap=40.0) == edges
+    # The same, island 0 on a straight line: it takes the fork's branches.
+    pts[1] = (0, -20)
+    joined = join_hidden_junctions(pts, edges, n_islands=2, max_gap=40.0)
+    assert sorted(joined) == [(0, 1), (0, 4), (0, 5)]
+    assert join_hidden_junctions(pts, edges, n_islands=2, max_gap=15.0) == edges  # too far
+    # A fork whose branches part at 90 degrees (a plain T) stays where it is.
+    t_pts = np.array([[0, -30], [0, -15], [0, 0], [-20, 20], [20, 20]], float)
+    t_edges = [(0, 1), (1, 2), (2, 3), (2, 4)]
+    moved, kept = move_forks_back(t_pts, t_edges, n_islands=1, pen=3.0, max_shift=22.0)
+    assert kept == t_edges and np.array_equal(moved, t_pts)
