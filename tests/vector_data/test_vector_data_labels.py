@@ -210,14 +210,19 @@ def test_kanjivg_folder_from_the_environment(tmp_path, monkeypatch):
             cached.cache_clear()
 
 
+def _usual_and_hard(source: str, index: int, size: int, look: str):  # noqa: ANN202
+    """A test drawing as usual and with every drawing given ``look``; a share of 0 must
+    leave the split's image alone, and the look never changes the labels."""
+    usual = make_sample(source, "test", index, size=size)
+    none = make_sample(source, "test", index, size=size, looks=HardLooks(**{look: 0.0}))
+    assert np.array_equal(none.image, usual.image)
+    hard = make_sample(source, "test", index, size=size, looks=HardLooks(**{look: 1.0}))
+    assert np.array_equal(hard.labels, usual.labels)
+    return usual, hard
+
+
 def test_faint_ink_draws_the_same_drawing_lighter_and_leaves_the_usual_scans_alone() -> None:
-    usual = make_sample("doodle", "test", 3, size=128)
-    assert np.array_equal(
-        make_sample("doodle", "test", 3, size=128, looks=HardLooks(faint_ink=0.0)).image,
-        usual.image,
-    )
-    faint = make_sample("doodle", "test", 3, size=128, looks=HardLooks(faint_ink=1.0))
-    assert np.array_equal(faint.labels, usual.labels)
+    usual, faint = _usual_and_hard("doodle", 3, 128, "faint_ink")
     ink = usual.labels > 0
     paper = ~ink
     # Paper and grain as before; the ink far lighter (darkness 0.15-0.55 instead of 0.55-1).
@@ -232,13 +237,7 @@ def test_a_lit_drawing_is_levelled_as_the_daemon_would_see_it() -> None:
     from daemon.paper import level_paper
     from training.lines.augment import uneven_light
 
-    usual = make_sample("hershey", "test", 5, size=256)
-    assert np.array_equal(
-        make_sample("hershey", "test", 5, size=256, looks=HardLooks(uneven_light=0.0)).image,
-        usual.image,
-    )
-    lit = make_sample("hershey", "test", 5, size=256, looks=HardLooks(uneven_light=1.0))
-    assert np.array_equal(lit.labels, usual.labels)
+    usual, lit = _usual_and_hard("hershey", 5, 256, "uneven_light")
     paper = cv2.erode((usual.labels == 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
 
     def spread(img: np.ndarray) -> float:  # paper's brightness across the page, blurred
