@@ -14,6 +14,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from daemon.paper import level_paper  # the daemon's own step, not a copy of it
+
 
 @dataclass(frozen=True)
 class Geometry:
@@ -146,7 +148,5 @@ def uneven_light(
 
 def lit_and_levelled(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """A scan under a lamp, as the vectoriser sees it once it has levelled the paper."""
-    from daemon.paper import level_paper  # the daemon's own step, not a copy of it
-
     lit = uneven_light(img, float(rng.uniform(*LIT_STRENGTH)), rng, "lamp")
     return level_paper(lit)[0]
