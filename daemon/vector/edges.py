@@ -303,10 +303,15 @@ def _walk(
         prev, cur = cur, next(x for x in adj[cur] if x != prev)
 
 
+def _arc_lengths(q: np.ndarray) -> np.ndarray:
+    """Distance along a polyline (K, 2) to each of its points."""
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+
+
 def _along(pts: np.ndarray, path: list[int], s: float) -> np.ndarray:
     """The point ``s`` px along a polyline of vertices (its end if it is shorter)."""
     q = pts[path]
-    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+    cum = _arc_lengths(q)
     s = min(s, float(cum[-1]))
     return np.array([np.interp(s, cum, q[:, 0]), np.interp(s, cum, q[:, 1])])
 
@@ -413,9 +418,9 @@ def move_forks_back(
         new = _along(pts, trunk, shift)
         if float(np.hypot(*(new - meet))) > pen / 2 + 2:
             continue
-        q = pts[trunk]
-        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
-        cut = int(np.searchsorted(cum, shift, side="right"))  # trunk[cut] lies beyond it
+        cut = int(
+            np.searchsorted(_arc_lengths(pts[trunk]), shift, side="right")
+        )  # trunk[cut] lies beyond it
         for a, b in zip(trunk[:cut], trunk[1 : cut + 1], strict=True):
             adj[a].discard(b)
             adj[b].discard(a)
