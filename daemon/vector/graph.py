@@ -59,7 +59,7 @@ class VectorParams:
     tolerance: float = 0.0  # stroke simplification tolerance, px (0: keep every vertex)
     curve_tolerance: float = 0.5  # how far a chain may stray from the traced curve, px
     pen_width: float | None = None  # None: estimate from the ink
-    vertex_threshold: float = 0.5
+    vertex_threshold: float | None = None  # None: the segmenter's own (VERTEX_THRESHOLD)
     edge_threshold: float = 0.5
     level: bool = True  # divide out uneven paper lighting first (daemon/paper.py)
     rescale: bool = True  # read a page drawn with a pen over PEN_MAX px scaled down
@@ -120,6 +120,12 @@ def to_gray(arr: np.ndarray, invert: bool = False) -> np.ndarray:
 
 
 PAPER_NOISE_SIGMAS = 5.0  # ink is this many grain deviations darker than the paper at least
+# The masks count only on or next to ink (``gate_masks``): a looser ink, this many grain
+# deviations below the paper (faint strokes the binarisation breaks keep their gaps' pixels),
+# grown by INK_GATE_GROW px (the anti-aliased rim).
+INK_GATE_SIGMAS = 4.0
+INK_GATE_GROW = 1
+VERTEX_THRESHOLD = 0.5  # p_vertex islands, unless the segmenter's card calibrates its own
 PAPER_MIN_CONTRAST = 16  # grey levels: the threshold's least distance below the paper
 PAPER_MAX_GRAIN = 24  # grey levels: a wider spread is no paper but a photo or a fill
 
@@ -134,6 +140,16 @@ def _weighted_median(values: np.ndarray, counts: np.ndarray) -> float:
     return float((v[lo] + v[hi]) / 2)
 
 
+def paper_grain(gray: np.ndarray) -> tuple[float, float]:
+    """The paper's grey level (the median: ink covers far less than half a line drawing) and
+    its grain (1.4826 x the median absolute deviation), from the 256-bin histogram: sorting
+    the pixels cost 7 ms at 512²."""
+    counts = np.bincount(gray.ravel(), minlength=256)
+    levels = np.arange(256, dtype=np.float64)
+    paper = _weighted_median(levels, counts)
+    return paper, 1.4826 * _weighted_median(np.abs(levels - paper), counts)
+
+
 def binarise(gray: np.ndarray) -> np.ndarray:
     """I: ink pixels (True), by Otsu's threshold between ink and paper, kept clear of the
     paper's own grain. With sparse ink on textured paper Otsu splits the paper's histogram
@@ -144,14 +160,27 @@ def binarise(gray: np.ndarray) -> np.ndarray:
     still gives it away: a photo (too wide a spread for paper) or a page mostly inked (its
     median lies on the ink's side of Otsu's threshold)."""
     t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    # Both medians from the 256-bin histogram: sorting the pixels cost 7 ms at 512².
-    counts = np.bincount(gray.ravel(), minlength=256)
-    levels = np.arange(256, dtype=np.float64)
-    paper = _weighted_median(levels, counts)
-    grain = 1.4826 * _weighted_median(np.abs(levels - paper), counts)
+    paper, grain = paper_grain(gray)
     if grain <= PAPER_MAX_GRAIN and paper > t:
         t = min(t, paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST))
     return gray <= min(t, 250)
+
+
+def gate_masks(probs: np.ndarray, gray: np.ndarray, ink: np.ndarray) -> np.ndarray:
+    """The masks with edge and vertex evidence kept only on or next to ink.
+
+    Without ink there is no line, whatever a net says: on a levelled page's grainy paper a
+    net that was trained on faint ink can call much of the page edge (at a 2-px pen, a third of
+    one validation page), and every speck of it became a stroke. The looser ink (see
+    INK_GATE_SIGMAS) keeps a faint stroke whole where the binarised one breaks it."""
+    paper, grain = paper_grain(gray)
+    near = ink | (gray <= paper - max(INK_GATE_SIGMAS * grain, PAPER_MIN_CONTRAST / 2))
+    size = 2 * INK_GATE_GROW + 1
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    near = cv2.dilate(near.astype(np.uint8), disc) > 0
+    out = np.array(probs, dtype=np.float32, copy=True)
+    out[1:, ~near] = 0.0
+    return out
 
 
 def check_drawing(gray: np.ndarray, ink: np.ndarray | None = None) -> list[str]:
@@ -233,17 +262,18 @@ def classical_masks(ink: np.ndarray, pen_width: float) -> np.ndarray:
 
 def _segment(
     gray: np.ndarray, ink: np.ndarray, pen_width: float, segmenter: Any
-) -> tuple[np.ndarray, str]:
-    if segmenter == "classical":
-        return classical_masks(ink, pen_width), "classical"
+) -> tuple[np.ndarray, str, float]:
+    """Masks, the segmenter's name and the vertex threshold calibrated for its masks."""
     if segmenter == "auto":
         segmenter = default_segmenter()
-    if segmenter is None:
-        return classical_masks(ink, pen_width), "classical"
+    if segmenter is None or segmenter == "classical":
+        return classical_masks(ink, pen_width), "classical", VERTEX_THRESHOLD
     probs = np.asarray(segmenter.predict(gray), dtype=np.float32)
     if probs.shape != (3, *gray.shape):
         raise RuntimeError(f"segmenter returned shape {probs.shape}, expected {(3, *gray.shape)}")
-    return probs, getattr(segmenter, "name", "seg")
+    threshold = getattr(segmenter, "vertex_threshold", None)
+    name = getattr(segmenter, "name", "seg")
+    return probs, name, VERTEX_THRESHOLD if threshold is None else float(threshold)
 
 
 _DEFAULT: list[Any] = []
@@ -284,11 +314,12 @@ def vectorise_masks(
     t0 = time.perf_counter()
     ink = binarise(gray) if ink is None else ink
     pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
-    p_edge, p_vertex = probs[1], probs[2]
+    p_edge, p_vertex = gate_masks(probs, gray, ink)[1:]
 
     say(0.3, "vertices")
     # The label convention (training.lines.labels): vertex discs of radius pen/2 + 2.
-    verts = find_vertices(p_vertex, prm.vertex_threshold, expected_radius=pen / 2 + 2)
+    vt = VERTEX_THRESHOLD if prm.vertex_threshold is None else prm.vertex_threshold
+    verts = find_vertices(p_vertex, vt, expected_radius=pen / 2 + 2)
     chain = chain_vertices(
         p_edge, verts, prm.curve_tolerance, prm.edge_threshold, pen_width=pen, ink=ink
     )
@@ -450,10 +481,15 @@ def vectorise(
     t0 = time.perf_counter()
     pg = page if page is not None else working_page(image, prm, invert)
     say(0.05, "segmenting")
-    probs, name = _segment(pg.work, pg.work_ink, pg.work_pen, segmenter)
+    probs, name, threshold = _segment(pg.work, pg.work_ink, pg.work_pen, segmenter)
     t_seg = time.perf_counter() - t0
     work_prm = VectorParams(
-        **{**prm.__dict__, "pen_width": pg.work_pen, "tolerance": prm.tolerance * pg.scale}
+        **{
+            **prm.__dict__,
+            "pen_width": pg.work_pen,
+            "tolerance": prm.tolerance * pg.scale,
+            "vertex_threshold": threshold if prm.vertex_threshold is None else prm.vertex_threshold,
+        }
     )
     g = vectorise_masks(pg.work, probs, work_prm, say, name, pg.work_ink, pg.warnings)
     if pg.scale < 1.0:

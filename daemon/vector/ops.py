@@ -86,6 +86,7 @@ class Segmented:
     def __init__(self, net: Any, gray: np.ndarray, probs: np.ndarray) -> None:
         self.net, self.gray, self.probs = net, gray, probs
         self.name = getattr(net, "name", "seg")
+        self.vertex_threshold = getattr(net, "vertex_threshold", None)
 
     def predict(self, gray: np.ndarray) -> np.ndarray:
         if gray.shape == self.gray.shape and np.array_equal(gray, self.gray):

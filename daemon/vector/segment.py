@@ -59,6 +59,13 @@ class Segmenter:
     _channels_last: bool = field(default=False, init=False, repr=False)  # `device.place`
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
+    @property
+    def vertex_threshold(self) -> float | None:
+        """The p_vertex level the graph stage cuts this net's islands at, where its card
+        records one (``graph``, calibrated on the validation split); None: the default."""
+        value = self.card.get("graph", {}).get("vertex_threshold")
+        return None if value is None else float(value)
+
     @classmethod
     def load(cls, name: str = "seg", weights_dir: Path | None = None) -> Segmenter:
         """Load shipped weights by name (sha256 checked) and record the model's status."""

@@ -13,10 +13,12 @@ from daemon.vector.graph import (
     VectorParams,
     binarise,
     estimate_pen_width,
+    gate_masks,
     masks_from_labels,
+    vectorise,
     vectorise_masks,
 )
-from daemon.vector.metrics import resample
+from daemon.vector.metrics import degrees, resample
 from daemon.vector.vertices import find_vertices, island_radii
 
 
@@ -362,3 +364,77 @@ def test_vector_fork_rules_leave_corners_and_wide_forks_alone():
     t_edges = [(0, 1), (1, 2), (2, 3), (2, 4)]
     moved, kept = move_forks_back(t_pts, t_edges, n_islands=1, pen=3.0, max_shift=22.0)
     assert kept == t_edges and np.array_equal(moved, t_pts)
+
+
+def _grainy_page(seed: int = 5, size: int = 160) -> np.ndarray:
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    grain = cv2.GaussianBlur(rng.normal(0, 1, (size, size)), (0, 0), 1.0)
+    return np.clip(220 + 6 * grain / grain.std(), 0, 255).astype(np.uint8)
+
+
+def test_vector_mask_evidence_off_the_ink_is_ignored():
+    # A net that calls grainy paper "edge" (as one trained on levelled lamp-lit pages did on a
+    # third of a page) must not turn the paper into strokes: one line is one stroke.
+    import cv2
+
+    img = _grainy_page()
+    cv2.line(img, (20, 30), (140, 120), 60, 3, cv2.LINE_AA)
+    _, labels = draw([[(20, 30), (140, 120)]], [(20, 30), (140, 120)], size=160)
+    masks = masks_from_labels(labels)
+    flood = labels == 0  # the whole paper called edge
+    masks[1][flood], masks[0][flood] = 0.6, 0.4
+    g = vectorise_masks(img, masks, VectorParams(pen_width=3))
+    assert len(g.strokes) == 1  # ungated, the page is one blob and yields no stroke at all
+    ends = g.vertices[degrees(len(g.vertices), g.edges) == 1]
+    assert len(ends) == 2
+    assert cKDTree(ends).query([(20, 30), (140, 120)])[0].max() < 3
+    gated = gate_masks(masks, img, binarise(img))
+    far = flood & ~(cv2.dilate(labels, np.ones((5, 5), np.uint8)) > 0)
+    assert np.mean(gated[1][far] > 0) < 0.002  # the grain's darkest specks may stay
+
+
+def test_vector_the_ink_gate_keeps_a_faint_stroke_the_binarisation_breaks():
+    # A faint pencil line, its middle lighter than the binarised ink but still 4 grain
+    # deviations below the paper: the gate keeps the net's evidence all along it.
+    import cv2
+
+    img = _grainy_page()
+    cv2.line(img, (20, 80), (140, 80), 150, 2, cv2.LINE_AA)
+    cv2.line(img, (60, 80), (100, 80), 195, 2, cv2.LINE_AA)  # the lighter stretch
+    ink = binarise(img)
+    assert not ink[79:82, 70:90].any()  # the binarisation breaks the line
+    probs = np.zeros((3, *img.shape), np.float32)
+    probs[0] = 1.0
+    probs[:, 79:82, 20:141] = np.array([0.1, 0.9, 0.0])[:, None, None]
+    gated = gate_masks(probs, img, ink)
+    assert (gated[1][80, 22:139] == np.float32(0.9)).all()
+
+
+class _Net:
+    """A stand-in segmenter with a calibrated vertex threshold, as a shipped card records."""
+
+    name = "seg"
+
+    def __init__(self, masks: np.ndarray, vertex_threshold: float | None) -> None:
+        self.masks, self.vertex_threshold = masks, vertex_threshold
+
+    def predict(self, gray: np.ndarray) -> np.ndarray:
+        return self.masks
+
+
+def test_vector_the_segmenter_s_vertex_threshold_is_used_unless_one_is_given():
+    img, labels = draw([[(20, 64), (108, 64)]], [(20, 64), (108, 64), (64, 64)], size=128)
+    masks = masks_from_labels(labels)
+    masks[2][labels == 2] = 0.0
+    masks[1][labels == 2] = 0.4
+    masks[2][labels == 2] = 0.6  # every vertex island at 0.6: kept at 0.5, gone at 0.7
+    fixed = VectorParams(pen_width=3, i_max=0)
+    many = vectorise(img, fixed, _Net(masks, None))
+    few = vectorise(img, fixed, _Net(masks, 0.7))
+    assert len(many.vertices) > len(few.vertices)
+    again = vectorise(
+        img, VectorParams(pen_width=3, i_max=0, vertex_threshold=0.5), _Net(masks, 0.7)
+    )
+    assert len(again.vertices) == len(many.vertices)

@@ -61,7 +61,12 @@ def parent_training(path: Path) -> dict[str, Any]:
 
 
 def export(
-    ck_path: Path, name: str, eval_json: Path | None, command: str, out_dir: Path = WEIGHTS_DIR
+    ck_path: Path,
+    name: str,
+    eval_json: Path | None,
+    command: str,
+    out_dir: Path = WEIGHTS_DIR,
+    vertex_threshold: float | None = None,
 ) -> dict[str, Any]:
     ck = checkpoint.load(ck_path)
     cfg = ck.get("config", {})
@@ -126,6 +131,10 @@ def export(
         "sha256": sha256_file(pt),
         "bytes": pt.stat().st_size,
     }
+    if vertex_threshold is not None:
+        # The graph stage reads this net's vertex islands at this level (daemon/vector/segment.py
+        # Segmenter.vertex_threshold), chosen on the validation split through the vectoriser.
+        card["graph"] = {"vertex_threshold": vertex_threshold}
     (out_dir / f"{name}.json").write_text(json.dumps(card, indent=2) + "\n")
     return card
 
@@ -136,9 +145,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--name", default="seg")
     p.add_argument("--eval", type=Path, default=None, help="metrics.json written by dhi eval-seg")
     p.add_argument("--command", default="dhi train-seg --config training/seg/configs/cpu.toml")
+    p.add_argument(
+        "--vertex-threshold",
+        type=float,
+        default=None,
+        help="the p_vertex level the graph stage should read this net at (default 0.5)",
+    )
     args = p.parse_args(argv)
     try:
-        card = export(args.checkpoint, args.name, args.eval, args.command)
+        card = export(
+            args.checkpoint,
+            args.name,
+            args.eval,
+            args.command,
+            vertex_threshold=args.vertex_threshold,
+        )
     except checkpoint.CheckpointError as exc:
         print(f"export: {exc}", file=sys.stderr)
         return 2
