@@ -157,6 +157,7 @@ def feedback_figure(path: Path, count: int = 6, size: int = 256, masks: str = "a
         used = "ground truth"
     else:
         used = "ground truth with simulated edge dropout"
+    threshold = getattr(seg, "vertex_threshold", None)  # the net's own, as `vectorise` reads it
     rng = np.random.default_rng(0)
     fig, axes = plt.subplots(4, count, figsize=(1.7 * count, 7.0), squeeze=False)
     for c in range(count):
@@ -164,7 +165,7 @@ def feedback_figure(path: Path, count: int = 6, size: int = 256, masks: str = "a
         probs = seg.predict(s.image) if seg is not None else masks_from_labels(s.labels)
         if seg is None and masks != "gt":
             probs = _drop_edges(probs, rng)
-        g = vectorise_masks(s.image, probs, VectorParams(i_max=10))
+        g = vectorise_masks(s.image, probs, VectorParams(i_max=10, vertex_threshold=threshold))
         rows = [s.image]
         for i in (0, 5, 10):
             drawn = render_graph(
