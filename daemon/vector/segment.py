@@ -58,13 +58,25 @@ class Segmenter:
     _cpu_dtype: Any = field(default=None, init=False, repr=False)  # on the CPU; None: fp32
     _channels_last: bool = field(default=False, init=False, repr=False)  # `device.place`
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+    _bad_threshold_told: bool = field(default=False, init=False, repr=False)
 
     @property
     def vertex_threshold(self) -> float | None:
         """The p_vertex level the graph stage cuts this net's islands at, where its card
         records one (``graph``, calibrated on the validation split); None: the default."""
-        value = self.card.get("graph", {}).get("vertex_threshold")
-        return None if value is None else float(value)
+        graph = self.card.get("graph")
+        value = graph.get("vertex_threshold") if isinstance(graph, dict) else None
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < 1:
+            # A hand-edited card must not stop vectorising: say so once and use the default.
+            if not self._bad_threshold_told:
+                log.warning(
+                    "ignoring %s.json graph.vertex_threshold=%r (not in (0, 1))", self.name, value
+                )
+                self._bad_threshold_told = True
+            return None
+        return float(value)
 
     @classmethod
     def load(cls, name: str = "seg", weights_dir: Path | None = None) -> Segmenter:

@@ -131,3 +131,28 @@ def test_shipped_weights_load_and_segment_held_out_drawings() -> None:
         score.add(seg.predict(s.image).argmax(axis=0), s.labels)
     # A floor well under the card's measured test mIoU: catches a broken export or input convention.
     assert score.summary()["miou"] > 0.7
+
+
+@pytest.mark.parametrize(
+    ("graph", "expected"),
+    [
+        (None, None),  # no calibration: the graph stage's default
+        ({"vertex_threshold": 0.55}, 0.55),
+        ({"vertex_threshold": 1.5}, None),  # hand-edited nonsense is ignored, not fatal
+        ({"vertex_threshold": "high"}, None),
+        ({"vertex_threshold": True}, None),
+        ("0.55", None),
+    ],
+)
+def test_the_card_s_vertex_threshold_is_read_and_checked(
+    tmp_path: Path, graph: object, expected: float | None, caplog: pytest.LogCaptureFixture
+) -> None:
+    write_weights(tmp_path, NetSpec(5, 3, 2, 1, width=4, max_width=8))
+    card = json.loads((tmp_path / "segtest.json").read_text())
+    if graph is not None:
+        card["graph"] = graph
+    (tmp_path / "segtest.json").write_text(json.dumps(card))
+    seg = Segmenter.load("segtest", weights_dir=tmp_path)
+    assert seg.vertex_threshold == expected
+    bad = graph is not None and expected is None and isinstance(graph, dict)
+    assert ("ignoring segtest.json graph.vertex_threshold" in caplog.text) == bad
