@@ -252,7 +252,7 @@ def quality_table(
             t0 = time.perf_counter()
             pred = fn(s)
             times.setdefault((name, pen), []).append(time.perf_counter() - t0)
-            scores.setdefault((name, pen), []).append(evaluate(pred, gt, hidden=hidden))
+            scores.setdefault((name, pen), []).append(evaluate(pred, gt, hidden=hidden, pen=pen))
     lines = [
         f"Held-out test split, 512², {per_source} drawings per source ({', '.join(sources)}) "
         f"per pen width ({len(sources) * per_source} per width); segmenter: "
@@ -287,11 +287,16 @@ def hidden_table(pens: tuple[float, ...], ms: dict, scores: dict) -> list[str]:
         "",
         "Where key vertices are missed: recall within 3 px on the true key vertices the raster "
         "shows, and on those it hides (strokes overlap there, so the ink's own degree differs "
-        "from the graph's; daemon/vector/metrics.py `hidden_key_vertices`). A diagnostic "
-        "only: the scores above count every vertex.",
+        "from the graph's; daemon/vector/metrics.py `hidden_key_vertices`). And the "
+        "other way round: of the predicted junctions that match no true one, those where the "
+        "drawn strokes pass twice within the ink's reach (pen/2 + 3 px) with no true junction "
+        "within 6 px, so the raster shows a junction the pen-path truth lacks (a stroke "
+        "stopping just short of another). A diagnostic only: the scores above count every "
+        "vertex.",
         "",
-        "| pen | method | visible recall | hidden recall | hidden share of key vertices |",
-        "|---|---|---|---|---|",
+        "| pen | method | visible recall | hidden recall | hidden share of key vertices "
+        "| false junctions | of them at touching inks |",
+        "|---|---|---|---|---|---|---|",
     ]
     for pen in pens:
         for name, fn in ms.items():
@@ -302,7 +307,8 @@ def hidden_table(pens: tuple[float, ...], ms: dict, scores: dict) -> list[str]:
             share = n_hid / max(1, n_vis + n_hid)
             lines.append(
                 f"| {pen:g} | {name} | {agg['visible_recall']:.3f} | "
-                f"{agg['hidden_recall']:.3f} | {share:.3f} ({n_hid} of {n_vis + n_hid}) |"
+                f"{agg['hidden_recall']:.3f} | {share:.3f} ({n_hid} of {n_vis + n_hid}) | "
+                f"{agg['false_junctions']} | {agg['touching_false_junctions']} |"
             )
     return lines
 

@@ -20,6 +20,12 @@
   radius: a junction where one stroke runs along another (at most 2 runs), or a stroke end
   that lies on other ink (2 or more). Given the hidden flags, ``evaluate`` also counts the
   key-vertex recall on the visible and on the hidden vertices apart.
+* False junctions at touching inks (a diagnostic, the mirror image): given the pen width,
+  ``evaluate`` also counts the predicted junctions that match no true one, and among them
+  those where the drawn strokes pass twice or more within the ink's reach (pen/2 + 3 px) with
+  no true junction within 2 x ``radius``: a stroke that stops just short of another, or
+  passes it closer than the pen is wide. The raster shows a junction there; the pen-path
+  truth has none.
 """
 
 from __future__ import annotations
@@ -147,17 +153,35 @@ def hidden_key_vertices(gt: Drawing, ink: np.ndarray, pen: float) -> np.ndarray:
     return out
 
 
+def stroke_passes(curves: list[np.ndarray], point: np.ndarray, reach: float) -> int:
+    """How many times the curves pass within ``reach`` of ``point``: once per curve and visit
+    (a curve that leaves and comes back after more than 2 x ``reach`` px counts again)."""
+    n = 0
+    for c in curves:
+        q = resample([c])
+        near = np.flatnonzero(np.hypot(*(q - point).T) <= reach)
+        if len(near):
+            n += 1 + int(np.count_nonzero(np.diff(near) > 4 * reach))  # samples are 0.5 px apart
+    return n
+
+
 def evaluate(
-    pred: Drawing, gt: Drawing, radius: float = 3.0, hidden: np.ndarray | None = None
+    pred: Drawing,
+    gt: Drawing,
+    radius: float = 3.0,
+    hidden: np.ndarray | None = None,
+    pen: float | None = None,
 ) -> dict[str, float]:
-    """Scores of one drawing; ``hidden`` (from ``hidden_key_vertices``) adds the split recall."""
+    """Scores of one drawing; ``hidden`` (from ``hidden_key_vertices``) adds the split recall,
+    ``pen`` the false junctions at touching inks."""
     pv, gv = np.asarray(pred.vertices, np.float64), np.asarray(gt.vertices, np.float64)
     pkey, pchains = collapse(len(pv), pred.edges)
     gkey, gchains = collapse(len(gv), gt.edges)
     pdeg, gdeg = degrees(len(pv), pred.edges), degrees(len(gv), gt.edges)
 
     pj, gj = pkey[pdeg[pkey] >= 3], gkey[gdeg[gkey] >= 3]
-    j_tp = len(match(pv[pj], gv[gj], radius))
+    j_pairs = match(pv[pj], gv[gj], radius)
+    j_tp = len(j_pairs)
     pairs = match(pv[pkey], gv[gkey], radius)
     to_gt = {int(pkey[i]): int(gkey[j]) for i, j in pairs}
 
@@ -184,6 +208,16 @@ def evaluate(
             "strokes": (pred.strokes, gt.strokes),
         },
     }
+    if pen is not None:
+        matched = {i for i, _ in j_pairs}
+        false = [k for n, k in enumerate(pj) if n not in matched]
+        touching = sum(
+            1
+            for k in false
+            if (len(gj) == 0 or np.hypot(*(gv[gj] - pv[k]).T).min() > 2 * radius)
+            and stroke_passes(gt.curves, pv[k], pen / 2 + 3) >= 2
+        )
+        out["counts"]["false_junction"] = (len(false), touching)
     if hidden is not None:
         found = np.zeros(len(gkey), bool)
         found[[j for _, j in pairs]] = True
@@ -202,6 +236,9 @@ def pooled(scores: list[dict]) -> dict[str, float]:
     out["chamfer"] = float(np.mean([s["chamfer"] for s in scores]))
     emitted, drawn = (sum(s["counts"]["strokes"][k] for s in scores) for k in range(2))
     out["strokes_ratio"] = emitted / max(1, drawn)
+    if scores and all("false_junction" in s["counts"] for s in scores):
+        false, touching = (sum(s["counts"]["false_junction"][k] for s in scores) for k in range(2))
+        out["false_junctions"], out["touching_false_junctions"] = false, touching
     for name in ("visible", "hidden"):
         if all(name in s["counts"] for s in scores) and scores:
             found, total = (sum(s["counts"][name][k] for s in scores) for k in range(2))

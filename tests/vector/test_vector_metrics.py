@@ -82,3 +82,20 @@ def test_vector_hidden_vertices_are_where_strokes_overlap():
     agg = pooled([m])
     assert agg["visible_recall"] == 1.0 and agg["hidden_recall"] == 0.0
     assert (agg["visible_count"], agg["hidden_count"]) == (4, 1)
+
+
+def test_vector_false_junctions_where_inks_touch_are_counted_apart():
+    # Truth: a bar, and a stem that stops 2 px short of it (no junction in the pen path).
+    v = np.array([[0.0, 0.0], [60.0, 0.0], [30.0, 2.0], [30.0, 40.0], [0.0, 80.0], [60.0, 80.0]])
+    gt = Drawing(v, [(0, 1), (2, 3), (4, 5)], [v[[0, 1]], v[[2, 3]], v[[4, 5]]], 3)
+    # Prediction: a T where the inks touch, and a spurious fork in the middle of the lone line.
+    p = np.array(
+        [[0, 0], [60, 0], [30, 0], [30, 40], [0, 80], [60, 80], [30, 80], [30, 90]], np.float64
+    )
+    pe = [(0, 2), (2, 1), (2, 3), (4, 6), (6, 5), (6, 7)]
+    pred = Drawing(p, pe, [p[[a, b]] for a, b in pe], 3)
+    m = evaluate(pred, gt, pen=4.0)
+    assert m["counts"]["false_junction"] == (2, 1)
+    assert "false_junction" not in evaluate(pred, gt)["counts"]  # only asked for with a pen
+    agg = pooled([m, m])
+    assert (agg["false_junctions"], agg["touching_false_junctions"]) == (4, 2)
