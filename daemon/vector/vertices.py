@@ -32,6 +32,15 @@ class Vertices:
         return len(self.points)
 
 
+def where(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero`` of a 2-D array (the same rows and columns, in the same order), faster:
+    ``flatnonzero`` of a bool map skips most of 2-D ``nonzero``'s work on a full-page label
+    map, and the vertex stage asks for a dozen of them per drawing."""
+    idx = np.flatnonzero(mask if mask.dtype == bool else mask != 0)
+    rows, cols = np.divmod(idx, mask.shape[1])
+    return rows, cols
+
+
 def _split_island(island: np.ndarray, core_fraction: float) -> np.ndarray | None:
     """Sub-labels (1..k) of an island with a waist, or None when it is one blob."""
     # Pad so that the slice border counts as background for the distance transform.
@@ -67,7 +76,7 @@ def _split_at_peaks(
     )
     if len(peaks) < 2:
         return None
-    rows, cols = np.nonzero(island)
+    rows, cols = where(island)
     d2 = (rows[:, None] - peaks[None, :, 0]) ** 2 + (cols[:, None] - peaks[None, :, 1]) ** 2
     sub = np.zeros(island.shape, np.int32)
     sub[rows, cols] = d2.argmin(axis=1) + 1
@@ -135,7 +144,7 @@ def find_vertices(
     faint = np.zeros(n + 1, bool)
     if expected_radius:
         # Per-island peak over the island pixels only (ndimage.maximum sorts the whole map).
-        r, c = np.nonzero(islands)
+        r, c = where(islands)
         peaks = np.zeros(n + 1, np.float32)
         np.maximum.at(peaks, islands[r, c], prob[r, c])
         faint = (areas < faint_fraction * typical) & (peaks < sure_peak)
@@ -152,7 +161,7 @@ def find_vertices(
         labels[sl][island] = sub[island] + next_label - 1
         next_label += m
     count = next_label - 1
-    rows, cols = np.nonzero(labels)
+    rows, cols = where(labels)
     lab = labels[rows, cols]
     w = prob[rows, cols].astype(np.float64)
     wsum = np.bincount(lab, weights=w, minlength=count + 1)[1:]
@@ -195,7 +204,7 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     branch = sk & (runs >= 3)
     node_lab, n_nodes = ndimage.label(branch, structure=np.ones((3, 3)))
     if n_nodes:
-        r, c = np.nonzero(branch)
+        r, c = where(branch)
         lab = node_lab[r, c]
         cnt = np.bincount(lab, minlength=n_nodes + 1)[1:]
         nodes = np.stack(
@@ -210,7 +219,7 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     # Which node touches each pixel (for the arc ends): grow node labels by one pixel.
     near_node = cv2.dilate(node_lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(int)
     arcs_mask = sk & ~branch
-    rows, cols = np.nonzero(arcs_mask)
+    rows, cols = where(arcs_mask)
     n = len(rows)
     if n == 0:
         return [], nodes
@@ -418,7 +427,7 @@ def chain_vertices(
     # Distance to the nearest island (cv2: fast); which island, by a k-d tree of island pixels.
     if islands.any():
         near_island = cv2.distanceTransform((~islands).astype(np.uint8), cv2.DIST_L2, 5)
-        ir, ic = np.nonzero(islands)
+        ir, ic = where(islands)
         island_tree = cKDTree(np.stack([ic, ir], axis=1))
         island_of = vertices.labels[ir, ic] - 1
     else:

@@ -438,3 +438,15 @@ def test_vector_the_segmenter_s_vertex_threshold_is_used_unless_one_is_given():
         img, VectorParams(pen_width=3, i_max=0, vertex_threshold=0.5), _Net(masks, 0.7)
     )
     assert len(again.vertices) == len(many.vertices)
+
+
+@pytest.mark.parametrize("dtype", [bool, np.int32, np.uint8, np.float32])
+def test_vector_where_is_nonzero(dtype):
+    from daemon.vector.vertices import where
+
+    rng = np.random.default_rng(4)
+    for shape in ((1, 1), (7, 13), (64, 48)):
+        a = (rng.random(shape) < 0.3) * rng.integers(1, 5, shape)
+        a = a.astype(dtype)
+        got, want = where(a), np.nonzero(a)
+        assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
