@@ -153,12 +153,12 @@ def hidden_key_vertices(gt: Drawing, ink: np.ndarray, pen: float) -> np.ndarray:
     return out
 
 
-def stroke_passes(curves: list[np.ndarray], point: np.ndarray, reach: float) -> int:
-    """How many times the curves pass within ``reach`` of ``point``: once per curve and visit
-    (a curve that leaves and comes back after more than 2 x ``reach`` px counts again)."""
+def stroke_passes(samples: list[np.ndarray], point: np.ndarray, reach: float) -> int:
+    """How many times curves (each ``resample``d) pass within ``reach`` of ``point``: once per
+    curve and visit (a curve that leaves and comes back after more than 2 x ``reach`` px
+    counts again)."""
     n = 0
-    for c in curves:
-        q = resample([c])
+    for q in samples:
         near = np.flatnonzero(np.hypot(*(q - point).T) <= reach)
         if len(near):
             n += 1 + int(np.count_nonzero(np.diff(near) > 4 * reach))  # samples are 0.5 px apart
@@ -211,11 +211,12 @@ def evaluate(
     if pen is not None:
         matched = {i for i, _ in j_pairs}
         false = [k for n, k in enumerate(pj) if n not in matched]
+        samples = [resample([c]) for c in gt.curves] if false else []  # once per drawing
         touching = sum(
             1
             for k in false
             if (len(gj) == 0 or np.hypot(*(gv[gj] - pv[k]).T).min() > 2 * radius)
-            and stroke_passes(gt.curves, pv[k], pen / 2 + 3) >= 2
+            and stroke_passes(samples, pv[k], pen / 2 + 3) >= 2
         )
         out["counts"]["false_junction"] = (len(false), touching)
     if hidden is not None:
