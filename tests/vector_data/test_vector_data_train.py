@@ -79,6 +79,24 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
     assert all(torch.isfinite(t).all() for t in kept["model"].values() if t.is_floating_point())
 
 
+def test_weight_average_is_what_validation_and_best_pt_see_and_it_resumes(
+    tmp_path: Path,
+) -> None:
+    cfg = load_config(tiny(tmp_path, optim={"steps": 6, "ema": 0.5}, run={"val_every": 6}))
+    train(cfg, quiet=True)
+    run = tmp_path / "run"
+    last = torch.load(run / "last.pt", weights_only=True)
+    best = torch.load(run / "best.pt", weights_only=True)
+    assert last["ema_decay"] == 0.5 and int(last["ema"]["n_averaged"]) == 6
+    averaged = {k.removeprefix("module."): v for k, v in last["ema"].items() if k != "n_averaged"}
+    # best.pt (read by export and eval-seg) holds the average, last.pt the raw weights too.
+    assert all(torch.equal(best["model"][k], averaged[k]) for k in best["model"])
+    assert any(not torch.equal(last["model"][k], averaged[k]) for k in last["model"])
+    cfg.optim.steps = 8
+    train(cfg, quiet=True)
+    assert int(torch.load(run / "last.pt", weights_only=True)["ema"]["n_averaged"]) == 8
+
+
 def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(ConfigError, match="cannot take a 32-px input"):
         from_dict({**TINY, "net": {"k1": 7, "k2": 3, "d": 4, "r": 3, "padded": False}})
@@ -90,6 +108,8 @@ def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixt
         from_dict({"data": {"val_per_source": 0}})
     with pytest.raises(ConfigError, match="faint_ink = 1.5 is a share"):
         from_dict({"data": {"faint_ink": 1.5}})
+    with pytest.raises(ConfigError, match="optim.ema = 1.0 is a decay"):
+        from_dict({"optim": {"ema": 1.0}})
     with pytest.raises(ConfigError, match="uneven_light = -0.1 is a share"):
         from_dict({"data": {"uneven_light": -0.1}})
     assert dhi(["train-seg", "--config", str(tmp_path / "none.toml")]) == 2

@@ -66,6 +66,10 @@ class OptimConfig:
     warmup: int = 50
     schedule: str = "cosine"  # cosine | cosine-time | constant
     clip: float = 1.0
+    # Decay of an exponential moving average of the weights (0 = off). With it, validation,
+    # best.pt and the export use the average: single checkpoints of a fine-tune swing by
+    # points of mIoU from one reading to the next (docs/segmentation.md, the fourth leg).
+    ema: float = 0.0
 
 
 @dataclass
@@ -158,6 +162,10 @@ def validate(cfg: TrainConfig) -> None:
     ):
         if not value >= low or (low == 0.0 and value == 0.0):
             raise ConfigError(f"{section}.{key} = {value} is out of range (must be > 0)")
+    if not 0.0 <= cfg.optim.ema < 1.0:
+        raise ConfigError(
+            f"optim.ema = {cfg.optim.ema} is a decay: use 0 (off) or a value in (0, 1), e.g. 0.999"
+        )
     for key in ("faint_ink", "uneven_light"):
         share = getattr(cfg.data, key)
         if not 0.0 <= share <= 1.0:

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torch.utils.data import DataLoader, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
@@ -203,6 +204,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     step, epoch, batch_in_epoch = 0, 0, 0
     elapsed_before = 0.0  # training seconds of earlier sessions of this run
     best: dict[str, Any] = {"miou": -1.0}
+    ck: dict[str, Any] = {}  # the checkpoint resumed from, if any
     if fresh and main:
         for p in (last_path, best_path, log_path):
             p.unlink(missing_ok=True)
@@ -242,6 +244,15 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
             print(f"fine-tuning {cfg.run.name} from {cfg.run.init_from}", file=sys.stderr)
     else:
         omega = estimate_omega(cfg)
+    # The moving average starts from the weights the run starts (or resumes) from.
+    ema = (
+        AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.optim.ema), use_buffers=True)
+        if cfg.optim.ema > 0
+        else None
+    )
+    if ema is not None and "ema" in ck:
+        ema.load_state_dict(ck["ema"])
+    judged = ema.module if ema is not None else model  # what validation, best.pt and export see
     net = (
         torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device] if device.type == "cuda" else None
@@ -263,9 +274,12 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     sampler = EpochSampler(len(ds), cfg.run.seed, distributed, cfg.data.crops_per_sample)
     val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
 
-    def payload() -> dict[str, Any]:
+    def payload(best_weights: bool = False) -> dict[str, Any]:
+        """last.pt holds the raw weights (and the average, to resume); best.pt the judged ones."""
+        extra = {"ema": ema.state_dict(), "ema_decay": cfg.optim.ema} if ema is not None else {}
         return {
-            "model": model.state_dict(),
+            "model": (judged if best_weights else model).state_dict(),
+            **extra,
             "optim": optim.state_dict(),
             "step": step,
             "epoch": epoch,
@@ -300,7 +314,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
 
     def validate_now() -> None:
         nonlocal best
-        metrics = evaluate(model, val, device, cfg.loss.kind, omega)
+        metrics = evaluate(judged, val, device, cfg.loss.kind, omega)
         write(
             {
                 "step": step,
@@ -312,7 +326,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         bar.set_postfix(miou=f"{metrics['miou']:.4f}", vtx=f"{metrics['iou_vertex']:.3f}")
         if metrics["miou"] > best.get("miou", -1.0):
             best = {**metrics, "step": step}
-            checkpoint.save(best_path, payload())
+            checkpoint.save(best_path, payload(best_weights=True))
 
     try:
         while step < cfg.optim.steps:
@@ -341,6 +355,8 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                 if cfg.optim.clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.clip)
                 optim.step()
+                if ema is not None:
+                    ema.update_parameters(model)
                 step += 1
                 batch_in_epoch += 1
                 running.append(loss.item())
