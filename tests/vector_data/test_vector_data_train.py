@@ -79,6 +79,15 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
     assert all(torch.isfinite(t).all() for t in kept["model"].values() if t.is_floating_point())
 
 
+@pytest.mark.slow
+def test_bf16_autocast_training_lowers_the_loss_and_keeps_fp32_weights(tmp_path: Path) -> None:
+    train(load_config(tiny(tmp_path, run={"amp": "bf16"})), quiet=True)
+    seen = losses(tmp_path / "run")
+    assert sum(seen[-4:]) / 4 < 0.7 * sum(seen[:4]) / 4, seen
+    weights = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["model"]
+    assert all(t.dtype in (torch.float32, torch.int64) for t in weights.values())
+
+
 def test_weight_average_is_what_validation_and_best_pt_see_and_it_resumes(
     tmp_path: Path,
 ) -> None:
@@ -108,6 +117,8 @@ def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixt
         from_dict({"data": {"val_per_source": 0}})
     with pytest.raises(ConfigError, match="faint_ink = 1.5 is a share"):
         from_dict({"data": {"faint_ink": 1.5}})
+    with pytest.raises(ConfigError, match="run.amp 'fp8' is unknown"):
+        from_dict({"run": {"amp": "fp8"}})
     with pytest.raises(ConfigError, match="optim.ema = 1.0 is a decay"):
         from_dict({"optim": {"ema": 1.0}})
     with pytest.raises(ConfigError, match="uneven_light = -0.1 is a share"):

@@ -34,6 +34,10 @@ class RunConfig:
     # Fine-tune: start a new run from this checkpoint's weights (and its class weights),
     # with a fresh optimiser and schedule. Ignored when run.out already holds last.pt.
     init_from: str = ""
+    # "bf16": forward passes under torch.autocast in bfloat16 (the weights, the optimiser and
+    # the loss stay fp32). On a CPU with bf16 in hardware a step takes about half the time
+    # (benchmarks/bench_train_step.py), and the daemon reads with bf16 there anyway.
+    amp: str = "off"  # off | bf16
 
 
 @dataclass
@@ -148,6 +152,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(
             f"optim.schedule {cfg.optim.schedule!r} is unknown: use cosine, cosine-time or constant"
         )
+    if cfg.run.amp not in ("off", "bf16"):
+        raise ConfigError(f"run.amp {cfg.run.amp!r} is unknown: use off or bf16")
     if cfg.run.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"run.device {cfg.run.device!r} is unknown: use auto, cpu or cuda")
     for section, key, value, low in (

@@ -346,8 +346,9 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                     group["lr"] = lr_at(cfg, step, elapsed_before + time.time() - t_start)
                 x = image_to_tensor(images)[:, None].to(device, non_blocking=True)
                 y = labels.to(device, non_blocking=True)
-                logits = net(x)
-                loss = seg_loss(cfg.loss.kind, logits, y, omega)
+                with torch.autocast(device.type, torch.bfloat16, enabled=cfg.run.amp == "bf16"):
+                    logits = net(x)
+                loss = seg_loss(cfg.loss.kind, logits.float(), y, omega)
                 if not torch.isfinite(loss):
                     raise TrainingStopped(nan_message(float(loss.detach()), step, last_path, cfg))
                 optim.zero_grad(set_to_none=True)
