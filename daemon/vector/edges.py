@@ -256,10 +256,7 @@ def drop_spurs(
     their chain: where three strokes meet, their inks bulge out of the junction, and the
     trace can run a bulge shorter than a pen width out to an end of its own."""
     pts = np.asarray(points, np.float64)
-    adj: dict[int, list[int]] = {}
-    for a, b in edges:
-        adj.setdefault(a, []).append(b)
-        adj.setdefault(b, []).append(a)
+    adj = _adjacency(edges)
     removed: set[tuple[int, int]] = set()
     for start in [v for v, nb in adj.items() if len(nb) == 1]:
         chain, prev, cur, length = [], -1, start, 0.0
