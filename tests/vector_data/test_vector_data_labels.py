@@ -251,3 +251,18 @@ def test_a_lit_drawing_is_levelled_as_the_daemon_would_see_it() -> None:
     assert level_paper(lit.image)[1] == 0.0  # nothing left for the daemon to level
     with pytest.raises(ValueError, match="uneven_light = 1.2 is a share"):
         HardLooks(uneven_light=1.2)
+
+
+def test_strokes_drawn_in_their_own_boxes_give_the_full_page_pixels() -> None:
+    from training.lines.rasterise import coverage, full_page_coverage, width_profile
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        # Strokes that run off the page, single dots, and thick pens.
+        strokes = [rng.uniform(-20, 84, (int(rng.integers(1, 6)), 2)) for _ in range(5)]
+        widths = [width_profile(s, float(rng.uniform(1, 10)), rng) for s in strokes]
+        np.testing.assert_array_equal(
+            coverage(strokes, 64, widths), full_page_coverage(strokes, 64, widths)
+        )
+    far = [np.array([[500.0, 500.0], [600.0, 520.0]])]
+    assert not coverage(far, 64, [np.full(2, 3.0, np.float32)]).any()
