@@ -381,6 +381,38 @@ def _off_walk(
     return out
 
 
+# Holes in the traced support smaller than a pen-wide square are pinholes (session 14: on the
+# validation split, +0.005-0.009 vertex F1 on even paper at pens 2-4 and +0.01-0.06 on faint ink).
+HOLE_PENS2 = 1.0
+
+
+def fill_pinholes(mask: np.ndarray, max_area: float) -> np.ndarray:
+    """``mask`` with its enclosed holes of at most ``max_area`` pixels filled.
+
+    Faint ink at a thick pen binarises as a speckled band, and the segmenter's edge mask
+    has holes there too (grainy paper makes a few even in full ink); the thinned centreline
+    of a band with holes runs round each one, and every hole makes two false junctions and a
+    spur. A hole is a 4-connected piece of the background that does not reach the image's
+    border; a loop's counter larger than ``max_area`` stays open."""
+    if max_area < 1:
+        return mask
+    # The background that reaches the border, flooded away from a page framed in background,
+    # leaves the holes; one labelling of those (sparse) gives their areas.
+    h, w = mask.shape
+    framed = np.ones((h + 2, w + 2), np.uint8)
+    framed[1:-1, 1:-1] = ~mask
+    cv2.floodFill(framed, None, (0, 0), 0)
+    holes = framed[1:-1, 1:-1]
+    if not holes.any():
+        return mask
+    n, lab = cv2.connectedComponents(holes, connectivity=4)
+    small = np.bincount(lab.ravel(), minlength=n) <= max_area
+    small[0] = False  # label 0: the mask and the flooded background
+    if not small.any():
+        return mask
+    return mask | small[lab]
+
+
 @dataclass
 class Chains:
     """Degree-2 chain vertices and the pairs they may form (their trace neighbours)."""
@@ -419,6 +451,7 @@ def chain_vertices(
     # Trace the edge mask and the ink together: where the segmenter under-responds on real
     # ink, the trace still offers the pair, and the feedback loop can then accept it.
     support = p_edge > edge_threshold if ink is None else (p_edge > edge_threshold) | ink
+    support = fill_pinholes(support, HOLE_PENS2 * pen_width**2)
     edge_bin = support & ~grown
     if not edge_bin.any():
         return empty

@@ -450,3 +450,40 @@ def test_vector_where_is_nonzero(dtype):
         a = a.astype(dtype)
         got, want = where(a), np.nonzero(a)
         assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
+
+
+def test_vector_pinholes_are_filled_and_counters_stay_open():
+    from daemon.vector.vertices import fill_pinholes
+
+    mask = np.zeros((40, 40), bool)
+    mask[5:35, 5:35] = True
+    mask[10, 10] = mask[20, 20:22] = False  # pinholes of 1 and 2 px
+    mask[25:31, 25:31] = False  # a counter of 36 px
+    mask[0:3, 0:3] = False  # background that reaches the border is no hole
+    filled = fill_pinholes(mask, max_area=16)
+    assert filled[10, 10] and filled[20, 20:22].all()
+    assert not filled[25:31, 25:31].any() and not filled[0:3, 0:3].any()
+    assert np.array_equal(fill_pinholes(mask, max_area=0.5), mask)
+
+
+def test_vector_a_speckled_thick_stroke_is_one_stroke():
+    # Faint ink at a thick pen binarises as a band full of pinholes (paper grain shows through),
+    # and the segmenter's edge mask has holes there too. Thinned as it is, the band's
+    # centreline runs round each hole: false junctions and spurs all along one stroke.
+    import cv2
+
+    rng = np.random.default_rng(5)
+    img = np.full((160, 320), 255, np.uint8)
+    cv2.line(img, (30, 80), (290, 80), 150, 9, cv2.LINE_AA)
+    labels = np.where(img < 200, 1, 0).astype(np.uint8)
+    band = np.flatnonzero(labels[76:85, 40:280].ravel())
+    holes = rng.choice(band, 40, replace=False)
+    ys, xs = np.divmod(holes, 240)
+    labels[76 + ys, 40 + xs] = 0
+    img[76 + ys, 40 + xs] = 235
+    # The ends get vertex discs, as the labels would give them.
+    for x in (30, 290):
+        labels[disc(labels.shape, x, 80, 6.5) > 0] = 2
+    g = vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=9.0))
+    deg = degrees(len(g.vertices), g.edges)
+    assert len(g.strokes) == 1 and int((deg >= 3).sum()) == 0 and int((deg == 1).sum()) == 2
