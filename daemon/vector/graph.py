@@ -28,7 +28,7 @@ from daemon.vector.edges import (
     join_hidden_junctions,
     move_forks_back,
 )
-from daemon.vector.vertices import chain_vertices, find_vertices, island_radii
+from daemon.vector.vertices import chain_vertices, fill_pinholes, find_vertices, island_radii
 
 MIN_SIDE = 8
 MAX_PIXELS = 4096 * 4096
@@ -37,6 +37,8 @@ MAX_PIXELS = 4096 * 4096
 # 1024² drawings, vertex F1 0.50 -> 0.60 at a 16-px pen, 0.21 -> 0.57 at 24 px
 # (benchmarks/bench_thick_pens.py).
 PEN_MAX = 12.0
+PEN_MASK_RATIO = 1.25  # the masks' pen estimate replaces the ink's when this much wider
+PEN_MASK_HOLES = 64.0  # px²: pinholes filled before it (the widest trained pen, squared-ish)
 PEN_WORKING = 8.0
 # How far past a junction merged inks may carry the trace's fork, in pen widths (+4 px):
 # chosen on the validation split (docs/vectorise.md, "Session 12").
@@ -314,8 +316,21 @@ def vectorise_masks(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     ink = binarise(gray) if ink is None else ink
-    pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
     p_edge, p_vertex = gate_masks(probs, gray, ink)[1:]
+    if prm.pen_width:
+        pen = prm.pen_width
+    else:
+        pen = estimate_pen_width(ink)
+        # Faint ink at a thick pen binarises as speckle, whose outline is long: the ink alone
+        # then reads a pen of 1-2 px for an 8-px stroke, and every pen-scaled rule with it.
+        # The segmenter's masks over the ink, pinholes filled, keep the band's true outline;
+        # they are taken only when they read a clearly wider pen (session 14: on even paper
+        # the two agree, and the graphs are unchanged).
+        masked = estimate_pen_width(
+            fill_pinholes(ink | (p_edge > 0.5) | (p_vertex > 0.5), PEN_MASK_HOLES)
+        )
+        if masked > PEN_MASK_RATIO * pen:
+            pen = masked
 
     say(0.3, "vertices")
     # The label convention (training.lines.labels): vertex discs of radius pen/2 + 2.
@@ -487,7 +502,9 @@ def vectorise(
     work_prm = VectorParams(
         **{
             **prm.__dict__,
-            "pen_width": pg.work_pen,
+            # The ink-only estimate chose the scale; unless the caller named a pen, the graph
+            # stage measures it again on the ink and the masks (see vectorise_masks).
+            "pen_width": pg.work_pen if prm.pen_width or pg.scale < 1.0 else None,
             "tolerance": prm.tolerance * pg.scale,
             "vertex_threshold": threshold if prm.vertex_threshold is None else prm.vertex_threshold,
         }

@@ -487,3 +487,25 @@ def test_vector_a_speckled_thick_stroke_is_one_stroke():
     g = vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=9.0))
     deg = degrees(len(g.vertices), g.edges)
     assert len(g.strokes) == 1 and int((deg >= 3).sum()) == 0 and int((deg == 1).sum()) == 2
+
+
+def test_vector_the_pen_of_speckled_ink_is_read_from_the_masks():
+    # Faint ink at a thick pen binarises as speckle: twice its area over its outline reads a
+    # pen of a few px. Where the masks read a clearly wider one, the graph stage takes theirs.
+    import cv2
+
+    rng = np.random.default_rng(8)
+    img = np.full((160, 320), 255, np.uint8)
+    cv2.line(img, (30, 80), (290, 80), 150, 9, cv2.LINE_AA)
+    labels = np.where(img < 200, 1, 0).astype(np.uint8)
+    band = np.flatnonzero(labels.ravel())
+    img.ravel()[rng.choice(band, len(band) // 3, replace=False)] = 240
+    assert estimate_pen_width(binarise(img)) < 5
+    g = vectorise_masks(img, masks_from_labels(labels), VectorParams())
+    assert 8 <= g.pen_width <= 11
+    assert len(g.strokes) == 1
+    # Clean ink keeps its own reading, and a named pen is used as given.
+    clean = np.where(labels > 0, 60, 255).astype(np.uint8)
+    g = vectorise_masks(clean, masks_from_labels(labels), VectorParams())
+    assert g.pen_width == pytest.approx(estimate_pen_width(binarise(clean)))
+    assert vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=5)).pen_width == 5
