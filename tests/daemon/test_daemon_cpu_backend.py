@@ -120,8 +120,12 @@ def test_bf16_segmenter_gives_the_fp32_labels(monkeypatch: pytest.MonkeyPatch) -
         assert np.allclose(low.sum(axis=0), 1.0, atol=1e-4)  # softmax in fp32
         # bf16 keeps 8 bits of mantissa: probabilities agree to a few 1e-2 (measured 0.047 at
         # worst over the sample pages), so labels agree wherever fp32's choice is clear. The
-        # shipped net leaves near-ties on grainy paper (labels agree on 99.5-100 % of each
-        # sample page), which the graph stage's ink gate discards anyway.
+        # shipped net leaves exact ties on a stroke's rim: MWX weighs a pixel by the larger of
+        # its true and its predicted class's weight, so its loss jumps where the prediction
+        # turns from paper to vertex, and training parks doubtful pixels right on that tie
+        # (p 0.4995 / 0.4994 in fp32, which rounding breaks either way). Labels agree on
+        # 99.5-100 % of each sample page; the graph stage reads vertices above 0.55 (the
+        # card's threshold), where the two precisions agree.
         np.testing.assert_allclose(low, ref, rtol=0, atol=0.08)
         top2 = np.sort(ref, axis=0)[-2:]
         clear = top2[1] - top2[0] > 0.1
