@@ -177,6 +177,36 @@ def test_ddp_with_torchrun_on_two_cpu_processes(tmp_path: Path) -> None:
     assert ck["epoch"] >= 3
 
 
+@pytest.mark.slow
+def test_sigterm_to_the_whole_process_group_saves_and_stops(tmp_path: Path) -> None:
+    """A scheduler's (or `pkill -f`'s) SIGTERM reaches the data workers too: the run must still
+    save last.pt and stop cleanly, not die with "DataLoader worker killed"."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = tiny(tmp_path, optim={"steps": 100000}, data={"workers": 1})
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon.cli", "train-seg", "--config", str(cfg)],
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    log = tmp_path / "run" / "metrics.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) > 3):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-2000:]
+    assert "stopping at step" in err and "killed by signal" not in err
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["step"] > 3
+
+
 def test_eval_seg_scores_the_shipped_weights_by_name(tmp_path: Path) -> None:
     """`dhi eval-seg seg`: the shipped net in fp32, whatever backend the daemon would pick
     (bf16 on a CPU with native bf16 had crashed it: float inputs against bf16 weights)."""

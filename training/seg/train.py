@@ -91,6 +91,15 @@ def nan_message(value: float, step: int, last_path: Path, cfg: TrainConfig) -> s
     )
 
 
+def _worker_init(_: int) -> None:
+    """A data worker: one thread, and deaf to SIGTERM. `kill` of the process group (a job
+    scheduler's, or `pkill -f` matching the command line the workers share) would otherwise
+    kill the workers first, and the run would die with "DataLoader worker killed" before it
+    saves; the main process stops the workers itself once it has saved."""
+    torch.set_num_threads(1)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def pick_device(name: str) -> torch.device:
     if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
         if not torch.cuda.is_available():
@@ -339,7 +348,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                 num_workers=cfg.data.workers,
                 drop_last=True,
                 persistent_workers=False,
-                worker_init_fn=lambda _: torch.set_num_threads(1),
+                worker_init_fn=_worker_init,
             )
             for images, labels in loader:
                 for group in optim.param_groups:
