@@ -381,9 +381,10 @@ def _off_walk(
     return out
 
 
-# Holes in the traced support smaller than a pen-wide square are pinholes (session 14: on the
-# validation split, +0.005-0.009 vertex F1 on even paper at pens 2-4 and +0.01-0.06 on faint ink).
-HOLE_PENS2 = 1.0
+# Holes in the traced support no larger than a square half a pen wide are pinholes; a loop's
+# counter is larger (session 14, validation split: a whole pen-wide square filled counters at
+# pen 8, and scored no better on faint ink once the pen was read from the masks).
+HOLE_PENS2 = 0.25
 
 
 def fill_pinholes(mask: np.ndarray, max_area: float) -> np.ndarray:
