@@ -38,7 +38,7 @@ MAX_PIXELS = 4096 * 4096
 # (benchmarks/bench_thick_pens.py).
 PEN_MAX = 12.0
 PEN_MASK_RATIO = 1.25  # the masks' pen estimate replaces the ink's when this much wider
-PEN_MASK_HOLES = 64.0  # px²: pinholes filled before it (the widest trained pen, squared-ish)
+PEN_MASK_HOLES = 64.0  # px²: holes filled before it (up to a square 8 px wide: speckle, not loops)
 PEN_WORKING = 8.0
 # How far past a junction merged inks may carry the trace's fork, in pen widths (+4 px):
 # chosen on the validation split (docs/vectorise.md, "Session 12").

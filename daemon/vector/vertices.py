@@ -395,6 +395,7 @@ def fill_pinholes(mask: np.ndarray, max_area: float) -> np.ndarray:
     of a band with holes runs round each one, and every hole makes two false junctions and a
     spur. A hole is a 4-connected piece of the background that does not reach the image's
     border; a loop's counter larger than ``max_area`` stays open."""
+    mask = np.asarray(mask, bool)
     if max_area < 1:
         return mask
     # The background that reaches the border, flooded away from a page framed in background,

@@ -509,3 +509,13 @@ def test_vector_the_pen_of_speckled_ink_is_read_from_the_masks():
     g = vectorise_masks(clean, masks_from_labels(labels), VectorParams())
     assert g.pen_width == pytest.approx(estimate_pen_width(binarise(clean)))
     assert vectorise_masks(img, masks_from_labels(labels), VectorParams(pen_width=5)).pen_width == 5
+
+
+def test_vector_fill_pinholes_takes_a_0_1_mask_too():
+    from daemon.vector.vertices import fill_pinholes
+
+    mask = np.zeros((12, 12), np.uint8)
+    mask[2:10, 2:10] = 1
+    mask[5, 5] = 0
+    filled = fill_pinholes(mask, 4)
+    assert filled.dtype == bool and filled[2:10, 2:10].all() and not filled[0].any()
