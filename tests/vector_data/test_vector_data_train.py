@@ -106,6 +106,30 @@ def test_weight_average_is_what_validation_and_best_pt_see_and_it_resumes(
     assert int(torch.load(run / "last.pt", weights_only=True)["ema"]["n_averaged"]) == 8
 
 
+def test_validation_on_several_looks_picks_best_pt_on_their_mean(tmp_path: Path) -> None:
+    cfg = load_config(
+        tiny(
+            tmp_path,
+            optim={"steps": 4},
+            run={"val_every": 2},
+            data={"val_looks": ["usual", "faint", "lit"]},
+        )
+    )
+    best = train(cfg, quiet=True)
+    recs = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    vals = [r["val"] for r in recs if "val" in r]
+    assert len(vals) == 2
+    for v in vals:
+        looks = v["looks"]
+        assert list(looks) == ["usual", "faint", "lit"]
+        assert v["miou"] == pytest.approx(sum(m["miou"] for m in looks.values()) / 3)
+        assert v["images"] == 3 * looks["usual"]["images"] == 9
+        # The looks are different pages of the same drawings, not copies of one set.
+        assert len({m["xent"] for m in looks.values()}) == 3
+    assert best["miou"] == max(v["miou"] for v in vals)
+    assert (tmp_path / "run" / "val_iou.png").exists()
+
+
 def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(ConfigError, match="cannot take a 32-px input"):
         from_dict({**TINY, "net": {"k1": 7, "k2": 3, "d": 4, "r": 3, "padded": False}})
@@ -117,6 +141,9 @@ def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixt
         from_dict({"data": {"val_per_source": 0}})
     with pytest.raises(ConfigError, match="faint_ink = 1.5 is a share"):
         from_dict({"data": {"faint_ink": 1.5}})
+    for looks in ([], ["usual", "usual"], ["dim"], [3]):
+        with pytest.raises(ConfigError, match="data.val_looks = .* must list distinct looks"):
+            from_dict({"data": {"val_looks": looks}})
     with pytest.raises(ConfigError, match="run.amp 'fp8' is unknown"):
         from_dict({"run": {"amp": "fp8"}})
     with pytest.raises(ConfigError, match="optim.ema = 1.0 is a decay"):

@@ -40,6 +40,14 @@ class RunConfig:
     amp: str = "off"  # off | bf16
 
 
+# Validation looks (data.val_looks) as (faint_ink, uneven_light) shares of training.lines.HardLooks.
+VAL_LOOKS: dict[str, tuple[float, float]] = {
+    "usual": (0.0, 0.0),
+    "faint": (1.0, 0.0),
+    "lit": (0.0, 1.0),
+}
+
+
 @dataclass
 class DataConfig:
     sources: list[str] = field(default_factory=lambda: ["hershey", "kanjivg", "doodle"])
@@ -57,6 +65,10 @@ class DataConfig:
     faint_ink: float = 0.0
     # Share photographed under a lamp and then levelled as the daemon levels a page.
     uneven_light: float = 0.0
+    # The looks validation reads, val_per_source drawings per source each: "usual" scans,
+    # "faint" ink, "lit" (lamp-lit, then levelled). The best checkpoint is the best mean of
+    # their mIoUs, so a leg trained on hard looks is also judged on them.
+    val_looks: list[str] = field(default_factory=lambda: ["usual"])
 
 
 @dataclass
@@ -176,6 +188,12 @@ def validate(cfg: TrainConfig) -> None:
         share = getattr(cfg.data, key)
         if not 0.0 <= share <= 1.0:
             raise ConfigError(f"data.{key} = {share} is a share: it must be in [0, 1]")
+    looks = cfg.data.val_looks
+    unknown = [look for look in looks if not isinstance(look, str) or look not in VAL_LOOKS]
+    if not looks or unknown or len(set(map(str, looks))) != len(looks):
+        raise ConfigError(
+            f"data.val_looks = {looks} must list distinct looks among {', '.join(VAL_LOOKS)}"
+        )
     if cfg.data.workers < 0:
         raise ConfigError(f"data.workers = {cfg.data.workers} must be >= 0")
     if cfg.data.crop > cfg.data.size:

@@ -45,7 +45,22 @@ def plot_runs(runs: list[Path], out_dir: Path, prefix: str = "") -> list[Path]:
             continue
         steps = [r["step"] for r in val]
         label = _label(run)
-        ax_iou.plot(steps, [100 * r["val"]["miou"] for r in val], label=f"{label} mIoU")
+        (mean_line,) = ax_iou.plot(
+            steps, [100 * r["val"]["miou"] for r in val], label=f"{label} mIoU"
+        )
+        looks = val[-1]["val"].get("looks", {})  # data.val_looks: one thin line per look
+        for look, dash in zip(looks, (":", (0, (5, 1, 1, 1)), (0, (1, 3))), strict=False):
+            ax_iou.plot(
+                steps,
+                [
+                    100 * r["val"].get("looks", {}).get(look, {}).get("miou", float("nan"))
+                    for r in val
+                ],
+                linestyle=dash,
+                linewidth=0.8,
+                color=mean_line.get_color(),
+                label=f"{label} mIoU, {look}",
+            )
         ax_iou.plot(
             steps, [100 * r["val"]["iou_vertex"] for r in val], "--", label=f"{label} vertex IoU"
         )

@@ -32,7 +32,7 @@ from daemon.models.seg_unet import NetSpec, SegUNet, image_to_tensor
 from training.lines.augment import HardLooks
 from training.lines.sample import LineSample
 from training.seg import checkpoint
-from training.seg.config import TrainConfig
+from training.seg.config import VAL_LOOKS, TrainConfig
 from training.seg.data import LinesDataset, fixed_set
 from training.seg.losses import class_weights, label_frequencies, seg_loss
 from training.seg.metrics import SegScore
@@ -173,6 +173,26 @@ def evaluate(
     return out
 
 
+def evaluate_looks(
+    model: torch.nn.Module,
+    sets: dict[str, list[LineSample]],
+    device: torch.device,
+    loss_kind: str,
+    omega: torch.Tensor,
+) -> dict[str, Any]:
+    """``evaluate`` on each validation look; with several, every score is the mean over the
+    looks (each look counts the same, whatever its pixels) and ``looks`` keeps them apart."""
+    per = {
+        look: evaluate(model, samples, device, loss_kind, omega) for look, samples in sets.items()
+    }
+    if len(per) == 1:
+        return next(iter(per.values()))
+    first = next(iter(per.values()))
+    mean = {key: float(np.mean([m[key] for m in per.values()])) for key in first}
+    mean["images"] = sum(m["images"] for m in per.values())
+    return {**mean, "looks": per}
+
+
 def _plots(out: Path) -> None:
     try:
         from training.seg.plots import plot_runs
@@ -281,7 +301,20 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         looks=HardLooks(cfg.data.faint_ink, cfg.data.uneven_light),
     )
     sampler = EpochSampler(len(ds), cfg.run.seed, distributed, cfg.data.crops_per_sample)
-    val = fixed_set("val", cfg.data.val_per_source, cfg.data.sources, cfg.data.size) if main else []
+    val = (
+        {
+            look: fixed_set(
+                "val",
+                cfg.data.val_per_source,
+                cfg.data.sources,
+                cfg.data.size,
+                looks=HardLooks(*VAL_LOOKS[look]),
+            )
+            for look in cfg.data.val_looks
+        }
+        if main
+        else {}
+    )
 
     def payload(best_weights: bool = False) -> dict[str, Any]:
         """last.pt holds the raw weights (and the average, to resume); best.pt the judged ones."""
@@ -323,7 +356,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
 
     def validate_now() -> None:
         nonlocal best
-        metrics = evaluate(judged, val, device, cfg.loss.kind, omega)
+        metrics = evaluate_looks(judged, val, device, cfg.loss.kind, omega)
         write(
             {
                 "step": step,
