@@ -80,6 +80,12 @@ class NetSpec:
                 f"width {self.width} must be >= 1 and <= max_width {self.max_width}"
             )
 
+    @property
+    def stride(self) -> int:
+        """The net's total downsampling: it maps an image shifted by a multiple of this to the
+        same output shifted, and any other shift to slightly different numbers."""
+        return 2**self.d
+
     def channels(self, level: int) -> int:
         return min(self.width * 2**level, self.max_width)
 

@@ -168,15 +168,26 @@ def binarise(gray: np.ndarray) -> np.ndarray:
     return gray <= min(t, 250)
 
 
-def gate_masks(probs: np.ndarray, gray: np.ndarray, ink: np.ndarray) -> np.ndarray:
+def near_ink(gray: np.ndarray, ink: np.ndarray, paper: tuple[float, float]) -> np.ndarray:
+    """The ink, and the pixels a little darker than the paper next to it (INK_GATE_SIGMAS)."""
+    level, grain = paper
+    return ink | (gray <= level - max(INK_GATE_SIGMAS * grain, PAPER_MIN_CONTRAST / 2))
+
+
+def gate_masks(
+    probs: np.ndarray,
+    gray: np.ndarray,
+    ink: np.ndarray,
+    paper: tuple[float, float] | None = None,
+) -> np.ndarray:
     """The masks with edge and vertex evidence kept only on or next to ink.
 
     Without ink there is no line, whatever a net says: on a levelled page's grainy paper a
     net that was trained on faint ink can call much of the page edge (at a 2-px pen, a third of
     one validation page), and every speck of it became a stroke. The looser ink (see
-    INK_GATE_SIGMAS) keeps a faint stroke whole where the binarised one breaks it."""
-    paper, grain = paper_grain(gray)
-    near = ink | (gray <= paper - max(INK_GATE_SIGMAS * grain, PAPER_MIN_CONTRAST / 2))
+    INK_GATE_SIGMAS) keeps a faint stroke whole where the binarised one breaks it.
+    ``paper``: the page's (level, grain) when ``gray`` is only a window of it."""
+    near = near_ink(gray, ink, paper or paper_grain(gray))
     size = 2 * INK_GATE_GROW + 1
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
     keep = cv2.dilate(near.view(np.uint8), disc).astype(np.float32)
@@ -309,14 +320,16 @@ def vectorise_masks(
     segmenter_name: str = "given",
     ink: np.ndarray | None = None,
     warnings: list[str] | None = None,
+    paper: tuple[float, float] | None = None,
 ) -> VectorGraph:
-    """Masks (3, H, W) -> graph -> strokes, for a grey drawing (dark ink on white)."""
+    """Masks (3, H, W) -> graph -> strokes, for a grey drawing (dark ink on white); ``paper``
+    is the page's (level, grain) (`paper_grain`) when ``gray`` is a window of the page."""
     prm = params or VectorParams()
     say = progress or _noop
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     ink = binarise(gray) if ink is None else ink
-    p_edge, p_vertex = gate_masks(probs, gray, ink)[1:]
+    p_edge, p_vertex = gate_masks(probs, gray, ink, paper)[1:]
     if prm.pen_width:
         pen = prm.pen_width
     else:
@@ -443,7 +456,8 @@ def drawing_gray(
 class WorkingPage:
     """What the vectoriser reads from an image: the grey page (levelled), its ink, pen and
     warnings, and the copy the net segments: the page itself, or for a pen thicker than
-    PEN_MAX the page scaled down to a PEN_WORKING pen (``scale`` < 1)."""
+    PEN_MAX the page scaled down to a PEN_WORKING pen (``scale`` < 1). Of that copy, only
+    ``window`` (y0, y1, x0, x1; `reading_window`) is segmented and read."""
 
     gray: np.ndarray
     ink: np.ndarray
@@ -453,14 +467,58 @@ class WorkingPage:
     work: np.ndarray
     work_ink: np.ndarray
     work_pen: float
+    window: tuple[int, int, int, int]
+    paper: tuple[float, float]  # the working copy's paper level and grain (`paper_grain`)
+
+
+# Paper kept round the ink in the window the net reads: with the window on the net's own grid
+# (`reading_window`), 32 px change its probabilities on the ink by at most 0.017 (54 validation
+# drawings; bf16 against fp32 differ by up to 0.046). 16 px changed them by up to 0.09.
+READ_MARGIN = 32
+READ_MIN_PIECE = 8  # px: a smaller piece of near-ink is a speck of the paper's grain
+
+
+def reading_window(
+    gray: np.ndarray, ink: np.ndarray, paper: tuple[float, float], align: int | None = 1
+) -> tuple[int, int, int, int]:
+    """The part of the page worth reading, as (y0, y1, x0, x1): the ink and the near-ink the
+    ink gate keeps (`gate_masks`), but for specks of grain, with READ_MARGIN px of paper round.
+
+    A sketch seldom fills its canvas, and the net and the graph stage cost in proportion to
+    the pixels they read. Nothing outside the window becomes a vertex or an edge. Its
+    corner lies on multiples of ``align`` (the net's stride): the net then sees the ink at the
+    same phase of its downsampling as on the whole page, and gives nearly the same numbers.
+    ``align`` None (a segmenter whose grid is unknown): the whole page."""
+    h, w = gray.shape
+    if align is None:
+        return 0, h, 0, w
+    # Specks of grain a little darker than the paper pass the gate too, all over the page:
+    # only pieces of READ_MIN_PIECE px or more count as drawing.
+    near = near_ink(gray, ink, paper).view(np.uint8)
+    _, _, stats, _ = cv2.connectedComponentsWithStats(near, connectivity=8)
+    boxes = stats[1:][stats[1:, cv2.CC_STAT_AREA] >= READ_MIN_PIECE]
+    if len(boxes) == 0:
+        return 0, h, 0, w
+    grow = INK_GATE_GROW + READ_MARGIN
+    y0 = max(0, int(boxes[:, cv2.CC_STAT_TOP].min()) - grow)
+    x0 = max(0, int(boxes[:, cv2.CC_STAT_LEFT].min()) - grow)
+    y1 = int((boxes[:, cv2.CC_STAT_TOP] + boxes[:, cv2.CC_STAT_HEIGHT]).max()) + grow
+    x1 = int((boxes[:, cv2.CC_STAT_LEFT] + boxes[:, cv2.CC_STAT_WIDTH]).max()) + grow
+    y0, x0 = y0 - y0 % align, x0 - x0 % align
+    # The net pads its input to whole cells of its grid: fill them with the page, not blank.
+    y1, x1 = y0 + -(-(y1 - y0) // align) * align, x0 + -(-(x1 - x0) // align) * align
+    return y0, min(h, y1), x0, min(w, x1)
 
 
 def working_page(
-    image: np.ndarray, params: VectorParams | None = None, invert: bool = False
+    image: np.ndarray,
+    params: VectorParams | None = None,
+    invert: bool = False,
+    align: int | None = 1,
 ) -> WorkingPage:
-    """Check, level and binarise an image, and choose the scale it is read at; raises
-    VectoriseError for input that is no drawing. The batched daemon op calls it too, so the
-    net segments exactly the copy the graph stage then reads."""
+    """Check, level and binarise an image, and choose the scale and the window it is read at
+    (``align``: the segmenter's stride, None for the whole page); raises VectoriseError for input that is no drawing. The
+    batched daemon op calls it too, so the net segments exactly what the graph stage reads."""
     prm = params or VectorParams()
     gray, uneven = drawing_gray(image, invert, prm.level)
     ink = binarise(gray)
@@ -470,12 +528,48 @@ def working_page(
     pen = prm.pen_width if prm.pen_width else estimate_pen_width(ink)
     h, w = gray.shape
     scale = PEN_WORKING / pen if prm.rescale and pen > PEN_MAX else 1.0
+    work, work_ink, work_pen = gray, ink, pen
     if scale < 1.0:
         scale = max(scale, MIN_SIDE / min(h, w))  # never below the smallest page it reads
         size = (max(MIN_SIDE, round(w * scale)), max(MIN_SIDE, round(h * scale)))
         work = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-        return WorkingPage(gray, ink, pen, warnings, scale, work, binarise(work), pen * scale)
-    return WorkingPage(gray, ink, pen, warnings, 1.0, gray, ink, pen)
+        work_ink, work_pen = binarise(work), pen * scale
+    paper = paper_grain(work)
+    window = reading_window(work, work_ink, paper, align)
+    return WorkingPage(gray, ink, pen, warnings, scale, work, work_ink, work_pen, window, paper)
+
+
+def page_window(page: WorkingPage) -> tuple[np.ndarray, np.ndarray]:
+    """The grey working copy and its ink, inside the page's window (contiguous copies)."""
+    y0, y1, x0, x1 = page.window
+    return (
+        np.ascontiguousarray(page.work[y0:y1, x0:x1]),
+        np.ascontiguousarray(page.work_ink[y0:y1, x0:x1]),
+    )
+
+
+def segmenter_stride(segmenter: Any) -> int | None:
+    """The grid a segmenter's window must lie on: 1 for the classical masks, the net's stride,
+    or None (read the whole page) for a segmenter that does not say."""
+    if segmenter is None or segmenter == "classical":
+        return 1
+    return getattr(segmenter, "stride", None)
+
+
+def _from_window(g: VectorGraph, page: WorkingPage) -> VectorGraph:
+    """A graph read from the page's window, in the working copy's pixels and size."""
+    y0, y1, x0, x1 = page.window
+    h, w = page.work.shape
+    if (y0, y1, x0, x1) == (0, h, 0, w):
+        return g
+    shift = np.array([x0, y0], np.float32)
+    g.vertices = np.asarray(g.vertices, np.float32).reshape(-1, 2) + shift
+    g.strokes = [np.asarray(s, np.float32).reshape(-1, 2) + shift for s in g.strokes]
+    masks = np.zeros((len(g.masks), h, w), np.float32)
+    masks[0] = 1.0  # paper outside the window
+    masks[:, y0:y1, x0:x1] = g.masks
+    g.masks, g.ink, g.width, g.height = masks, page.work_ink, w, h
+    return g
 
 
 def vectorise(
@@ -495,9 +589,15 @@ def vectorise(
     prm = params or VectorParams()
     say = progress or _noop
     t0 = time.perf_counter()
-    pg = page if page is not None else working_page(image, prm, invert)
+    if segmenter == "auto":
+        segmenter = default_segmenter()
+    if page is not None:
+        pg = page
+    else:
+        pg = working_page(image, prm, invert, segmenter_stride(segmenter))
+    gray, ink = page_window(pg)
     say(0.05, "segmenting")
-    probs, name, threshold = _segment(pg.work, pg.work_ink, pg.work_pen, segmenter)
+    probs, name, threshold = _segment(gray, ink, pg.work_pen, segmenter)
     t_seg = time.perf_counter() - t0
     work_prm = VectorParams(
         **{
@@ -509,7 +609,9 @@ def vectorise(
             "vertex_threshold": threshold if prm.vertex_threshold is None else prm.vertex_threshold,
         }
     )
-    g = vectorise_masks(pg.work, probs, work_prm, say, name, pg.work_ink, pg.warnings)
+    g = _from_window(
+        vectorise_masks(gray, probs, work_prm, say, name, ink, pg.warnings, pg.paper), pg
+    )
     if pg.scale < 1.0:
         g = _to_page(g, pg.gray.shape, pg.ink)
     g.timings = {"segmenting": t_seg, **g.timings, "total": time.perf_counter() - t0}

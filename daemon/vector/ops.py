@@ -31,6 +31,8 @@ from daemon.vector.graph import (
     VectorParams,
     WorkingPage,
     default_segmenter,
+    page_window,
+    segmenter_stride,
     vectorise,
     working_page,
 )
@@ -161,7 +163,7 @@ def vectorise_batch(jobs: list[Job]) -> list[Result | Exception]:
                 continue
             # A blank page or a photo is refused before the net runs; a thick pen's page is
             # segmented at the scale its graph stage reads it (once, not twice).
-            page = working_page(req.image, req.params, req.invert)
+            page = working_page(req.image, req.params, req.invert, segmenter_stride(net))
             job.progress(0.05, "segmenting")
             pending.append((i, req, page))
         except VectoriseError as exc:
@@ -170,11 +172,11 @@ def vectorise_batch(jobs: list[Job]) -> list[Result | Exception]:
             out[i] = exc
     if pending:
         t0 = time.perf_counter()
-        probs = net.predict_batch([page.work for _, _, page in pending])
+        probs = net.predict_batch([page_window(page)[0] for _, _, page in pending])
         seg_s = time.perf_counter() - t0
         for (i, req, page), p in zip(pending, probs, strict=True):
             try:
-                seg = Segmented(net, page.work, p)
+                seg = Segmented(net, page_window(page)[0], p)
                 out[i] = run_request(jobs[i], req, seg, len(pending), seg_s, page)
             except Exception as exc:  # noqa: BLE001
                 out[i] = exc

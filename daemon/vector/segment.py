@@ -149,6 +149,10 @@ class Segmenter:
                 dynamo=False,
             )
 
+    @property
+    def stride(self) -> int:
+        return self.spec.stride
+
     def padded_shape(self, h: int, w: int) -> tuple[int, int]:
         return self.spec.valid_size(h), self.spec.valid_size(w)
 
