@@ -181,6 +181,23 @@ class _Arc:
     nodes: tuple[int | None, int | None]  # branch node at each end, if any
 
 
+# The 8 neighbours of a pixel in order round it, as offsets into a map padded by 1 px.
+_RING = ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0))
+
+
+def _label8(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """8-connected labels of a bool map numbered in raster order of each piece's first pixel,
+    as ``ndimage.label`` numbers them, by OpenCV's labelling (several times faster)."""
+    n, lab = cv2.connectedComponents(mask.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if n <= 2:
+        return lab, n - 1
+    first = lab.ravel()[np.flatnonzero(lab.ravel())]
+    _, at = np.unique(first, return_index=True)
+    order = np.zeros(n, np.int32)
+    order[first[np.sort(at)]] = np.arange(1, n, dtype=np.int32)
+    return order[lab], n - 1
+
+
 def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], np.ndarray]:
     """Cut a one-pixel skeleton at its branch pixels into ordered arcs.
 
@@ -192,19 +209,20 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     from scipy.sparse.csgraph import connected_components
 
     sk = skeleton.astype(bool)
+    # Everything here is counted at the skeleton's pixels alone (a few thousand), not over the
+    # page: full-page shifts, labelling and a dilation were 60 % of this function.
+    pad = np.pad(sk, 1)
+    sr, sc = where(sk)
     # A branch pixel has three or more separate runs of skeleton around it (crossing number):
     # counting neighbours instead would take every staircase step for a junction.
-    pad = np.pad(sk, 1).astype(np.int8)
-    h, w = sk.shape
-    ring = [
-        pad[r : r + h, c : c + w]
-        for r, c in ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0))
-    ]
-    runs = sum(((ring[k] == 0) & (ring[(k + 1) % 8] == 1)).astype(np.int8) for k in range(8))
-    branch = sk & (runs >= 3)
-    node_lab, n_nodes = ndimage.label(branch, structure=np.ones((3, 3)))
+    ring = [pad[sr + dr, sc + dc] for dr, dc in _RING]
+    runs = sum((~ring[k] & ring[(k + 1) % 8]).astype(np.int8) for k in range(8))
+    is_branch = runs >= 3
+    branch = np.zeros_like(sk)
+    branch[sr[is_branch], sc[is_branch]] = True
+    node_lab, n_nodes = _label8(branch)
     if n_nodes:
-        r, c = where(branch)
+        r, c = sr[is_branch], sc[is_branch]
         lab = node_lab[r, c]
         cnt = np.bincount(lab, minlength=n_nodes + 1)[1:]
         nodes = np.stack(
@@ -216,22 +234,20 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
         ).astype(np.float32)
     else:
         nodes = np.zeros((0, 2), np.float32)
-    # Which node touches each pixel (for the arc ends): grow node labels by one pixel.
-    near_node = cv2.dilate(node_lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(int)
-    arcs_mask = sk & ~branch
-    rows, cols = where(arcs_mask)
+    rows, cols = sr[~is_branch], sc[~is_branch]
     n = len(rows)
     if n == 0:
         return [], nodes
-    index = np.full(sk.shape, -1, np.int64)
-    index[rows, cols] = np.arange(n)
+    # Which node touches each arc pixel (for the arc ends): the largest node label among its
+    # 3 x 3 neighbours, as a one-pixel dilation of the labels would give.
+    lab_pad = np.pad(node_lab, 1)
+    near_node = np.max([lab_pad[rows + dr, cols + dc] for dr in range(3) for dc in range(3)], 0)
     h, w = sk.shape
+    index = np.full((h + 2, w + 2), -1, np.int64)  # padded: a neighbour off the page is none
+    index[rows + 1, cols + 1] = np.arange(n)
     src, dst = [], []
     for dr, dc in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        r2, c2 = rows + dr, cols + dc
-        ok = (r2 >= 0) & (r2 < h) & (c2 >= 0) & (c2 < w)
-        j = np.full(n, -1, np.int64)
-        j[ok] = index[r2[ok], c2[ok]]
+        j = index[rows + 1 + dr, cols + 1 + dc]
         hit = j >= 0
         src.append(np.flatnonzero(hit))
         dst.append(j[hit])
@@ -248,13 +264,13 @@ def _trace(skeleton: np.ndarray, min_branch: float = 4.0) -> tuple[list[_Arc], n
     extra_nodes: list[np.ndarray] = []
 
     def node_at(e: int) -> int | None:
-        k = int(near_node[rows[e], cols[e]])
+        k = int(near_node[e])
         return k - 1 if k > 0 else None
 
     for c in range(n_comp):
         members = order[starts[c] : starts[c + 1]]
         first = int(members[0])
-        touching = np.unique(near_node[rows[members], cols[members]])
+        touching = np.unique(near_node[members])
         closed = bool(np.all(degree[members] == 2)) and len(members) >= 4 and touching.max() == 0
         if closed:
             # A ring: its longest path is only half of it, so walk all the way round.
