@@ -6,7 +6,8 @@ The drawings are bench_vectorise.py's (held-out test split, 512², Hershey, Kanj
 doodles at pens 2, 4 and 8 px), scored by the same code (daemon/vector/metrics.py). Each is
 read as rendered ("even"), then under a lamp (a ramp and a vignette) and under patchy light
 (a smooth random field), dimming the page to 70 % and to 50 % at its darkest
-(training/lines/augment.py `uneven_light`), and drawn again from the same strokes, paper,
+(training/lines/augment.py `uneven_light`), evenly dimmed to 65 % (a photo in dim light:
+levelling then brings the paper up, daemon/paper.py `PAPER_FLOOR`), and drawn again from the same strokes, paper,
 grain and blur in faint ink (darkness 0.15-0.55 instead of 0.55-1, augment.py `FAINT_INK`),
 so the ground truth is the same. Rows: DHI with its U-Net as it ships (levelling on), DHI
 with `--no-level`, and Guo-Hall + sknw on the page as it is and on the levelled page
@@ -51,7 +52,7 @@ CONDITIONS = (
         for kind in ("lamp", "patchy")
         for a in (0.3, 0.5)
     )
-    + (("faint ink", "faint", 0.0),)
+    + (("dim 65 %", "dim", 0.35), ("faint ink", "faint", 0.0))
 )
 
 
@@ -85,6 +86,8 @@ def run(per_source: int, pens: tuple[float, ...]) -> list[str]:
                 ).image
             elif kind is None:
                 page = s.image
+            elif kind == "dim":  # photographed in dim light: the whole page, evenly
+                page = (s.image * np.float32(1.0 - strength)).astype(np.uint8)
             else:
                 page = uneven_light(s.image, strength, rng, kind)
             levelled[(cond, pen)] = levelled.get((cond, pen), 0) + (level_paper(page)[1] > 0)

@@ -16,8 +16,9 @@ lighting is estimated and divided out:
    its level.
 
 Paper that is even to within ``UNEVEN_LEVELS`` grey levels is left exactly as it is, so a
-clean scan gives the same result as before. A page with no bright paper (a dark page,
-light ink to be inverted) is left alone too: its own checks speak for it.
+clean scan gives the same result as before, unless it is dim: paper under ``PAPER_FLOOR``
+is brought up to ``PAPER_TARGET`` (a gain, levelled or not). A page with no bright paper
+(a dark page, light ink to be inverted) is left alone: its own checks speak for it.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ PAPER_SHARE_RATIO = 0.85  # the page's median over the field: paper is most of a
 FIT_DEGREE = 3
 FIT_ROUNDS = 4
 HOLE_RATIO = 0.6  # dilated paper this far below the surface is a patch of ink, not shade
+# Paper darker than PAPER_FLOOR at its brightest (a page photographed in dim light, or dimmed
+# all over by a lamp off the page) is brought up to PAPER_TARGET: both nets learnt paper of
+# 209-255 grey levels, and the segmenter took a levelled page whose paper stayed at 165 for
+# ink from edge to edge (session 15; 2 of 72 lit validation pages, 80 % of that look's errors).
+PAPER_FLOOR = 200.0
+PAPER_TARGET = 232.0
 
 
 def _powers(t: np.ndarray) -> np.ndarray:
@@ -100,20 +107,31 @@ def level_paper(gray: np.ndarray) -> tuple[np.ndarray, float]:
     if gray.ndim != 2 or min(gray.shape) < 8:
         return gray, 0.0
     page, dilated, side = _dilated_paper(gray)
-    if not _lit_unevenly(dilated)[0]:  # even paper (ink patches only widen this spread)
-        return gray, 0.0
+    uneven, hi, _ = _lit_unevenly(dilated)
+    if not uneven:  # even paper (ink patches only widen this spread)
+        return _brighten(gray, hi), 0.0
     small = _small_field(dilated, side)
     uneven, hi, spread = _lit_unevenly(small)
     if not uneven:
-        return gray, 0.0
+        return _brighten(gray, hi), 0.0
     # Most of a drawing is paper, as bright as the field; on a dark page with light lines
     # the dilation finds the lines instead, and most of the page lies far below it.
     if float(np.median(page / np.maximum(small, 1.0))) < PAPER_SHARE_RATIO:
         return gray, 0.0
     h, w = gray.shape
     field = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-    out = gray.astype(np.float32) * (hi / np.maximum(field, 1.0))
+    level = hi if hi >= PAPER_FLOOR else PAPER_TARGET
+    out = gray.astype(np.float32) * (level / np.maximum(field, 1.0))
     return np.clip(out + 0.5, 0, 255).astype(np.uint8), spread
+
+
+def _brighten(gray: np.ndarray, paper: float) -> np.ndarray:
+    """Even paper as it is, or, when it is dim (``paper`` under PAPER_FLOOR, but paper: at
+    least MIN_PAPER), scaled up to PAPER_TARGET."""
+    if not MIN_PAPER <= paper < PAPER_FLOOR:
+        return gray
+    out = gray.astype(np.float32) * (PAPER_TARGET / paper)
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
 def uneven_paper_warning(spread: float) -> str:

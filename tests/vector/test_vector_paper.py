@@ -85,6 +85,35 @@ def test_vectorise_levels_a_lit_sketch_and_says_so():
     assert evaluate(dhi_drawing(raw), gt)["vertex_f1"] < got["vertex_f1"] - 0.3
 
 
+def test_dim_paper_is_brought_up_so_the_net_does_not_read_it_as_ink(
+    monkeypatch: pytest.MonkeyPatch,
+):
+    """A page photographed in dim light, or dimmed all over by a lamp off the page, has
+    paper far darker than any the segmenter learnt; it took such a page for ink edge to edge."""
+    from daemon.vector.segment import load_default
+
+    net = load_default()
+    if net is None:
+        pytest.skip("no seg weights")
+    s = make_sample("hershey", "val", 2, size=256, pen_width=3.0)
+    dim = (s.image * 0.65).astype(np.uint8)  # paper at about 150 grey levels
+    up, spread = paper.level_paper(dim)
+    assert spread == 0.0 and np.median(up) >= 209 and np.median(dim) < 170
+    assert iou(binarise(up), binarise(s.image)) > 0.9
+    # Lamp-lit and levelled, the brightest paper used to keep its (dim) level.
+    lit = lamp(s.image * np.float32(0.7), 0.3, seed=2)
+    assert np.median(paper.level_paper(lit)[0]) >= 209
+
+    def paper_called_ink(page: np.ndarray) -> float:
+        g = vectorise(page, VectorParams(), net)
+        near = cv2.dilate(g.ink.view(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        return float((g.masks.argmax(0) != 0)[~near].mean())
+
+    assert paper_called_ink(dim) < 0.01
+    monkeypatch.setattr(paper, "PAPER_FLOOR", 0.0)  # as before: dim paper read as it is
+    assert paper_called_ink(dim) > 0.2
+
+
 def test_a_dark_page_is_still_refused_as_dark():
     dark = lamp(np.full((96, 96), 40, np.uint8), 0.3)
     with pytest.raises(VectoriseError, match="invert"):
