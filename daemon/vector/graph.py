@@ -152,7 +152,7 @@ def paper_grain(gray: np.ndarray) -> tuple[float, float]:
     return paper, 1.4826 * _weighted_median(np.abs(levels - paper), counts)
 
 
-def binarise(gray: np.ndarray) -> np.ndarray:
+def binarise(gray: np.ndarray, paper: tuple[float, float] | None = None) -> np.ndarray:
     """I: ink pixels (True), by Otsu's threshold between ink and paper, kept clear of the
     paper's own grain. With sparse ink on textured paper Otsu splits the paper's histogram
     instead (in 4 % of the validation drawings it took 40 % of the page for ink), so the
@@ -160,9 +160,10 @@ def binarise(gray: np.ndarray) -> np.ndarray:
     line drawing) minus 5 robust deviations of the grain (1.4826 x its median absolute
     deviation). A page with no such paper keeps Otsu's threshold, so that the ink fraction
     still gives it away: a photo (too wide a spread for paper) or a page mostly inked (its
-    median lies on the ink's side of Otsu's threshold)."""
+    median lies on the ink's side of Otsu's threshold). ``paper``: `paper_grain(gray)`, when
+    the caller has it."""
     t, _ = cv2.threshold(gray, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    paper, grain = paper_grain(gray)
+    paper, grain = paper or paper_grain(gray)
     if grain <= PAPER_MAX_GRAIN and paper > t:
         t = min(t, paper - max(PAPER_NOISE_SIGMAS * grain, PAPER_MIN_CONTRAST))
     return gray <= min(t, 250)
@@ -521,7 +522,8 @@ def working_page(
     batched daemon op calls it too, so the net segments exactly what the graph stage reads."""
     prm = params or VectorParams()
     gray, uneven = drawing_gray(image, invert, prm.level)
-    ink = binarise(gray)
+    paper = paper_grain(gray)
+    ink = binarise(gray, paper)
     warnings = check_drawing(gray, ink)
     if uneven:
         warnings.append(uneven_paper_warning(uneven))
@@ -533,8 +535,8 @@ def working_page(
         scale = max(scale, MIN_SIDE / min(h, w))  # never below the smallest page it reads
         size = (max(MIN_SIDE, round(w * scale)), max(MIN_SIDE, round(h * scale)))
         work = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-        work_ink, work_pen = binarise(work), pen * scale
-    paper = paper_grain(work)
+        paper = paper_grain(work)
+        work_ink, work_pen = binarise(work, paper), pen * scale
     window = reading_window(work, work_ink, paper, align)
     return WorkingPage(gray, ink, pen, warnings, scale, work, work_ink, work_pen, window, paper)
 
