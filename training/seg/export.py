@@ -108,6 +108,7 @@ def export(
             "pen_width_px": [1.0, 10.0],
             "faint_ink_share": cfg.get("data", {}).get("faint_ink", 0.0),
             "uneven_light_share": cfg.get("data", {}).get("uneven_light", 0.0),
+            "validation_looks": cfg.get("data", {}).get("val_looks", ["usual"]),
             "splits": "seeded by source drawing id (training.lines.splits)",
         },
         "training": {
