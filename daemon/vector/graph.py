@@ -477,6 +477,7 @@ class WorkingPage:
 # drawings; bf16 against fp32 differ by up to 0.046). 16 px changed them by up to 0.09.
 READ_MARGIN = 32
 READ_MIN_PIECE = 8  # px: a smaller piece of near-ink is a speck of the paper's grain
+READ_SIDE_STEP = 64  # px: window sides come in whole steps, so the backends' kernels are reused
 
 
 def reading_window(
@@ -505,10 +506,27 @@ def reading_window(
     x0 = max(0, int(boxes[:, cv2.CC_STAT_LEFT].min()) - grow)
     y1 = int((boxes[:, cv2.CC_STAT_TOP] + boxes[:, cv2.CC_STAT_HEIGHT]).max()) + grow
     x1 = int((boxes[:, cv2.CC_STAT_LEFT] + boxes[:, cv2.CC_STAT_WIDTH]).max()) + grow
-    y0, x0 = y0 - y0 % align, x0 - x0 % align
-    # The net pads its input to whole cells of its grid: fill them with the page, not blank.
-    y1, x1 = y0 + -(-(y1 - y0) // align) * align, x0 + -(-(x1 - x0) // align) * align
-    return y0, min(h, y1), x0, min(w, x1)
+    y0, y1 = _snap(y0, y1, h, align)
+    x0, x1 = _snap(x0, x1, w, align)
+    return y0, y1, x0, x1
+
+
+def _snap(lo: int, hi: int, n: int, align: int) -> tuple[int, int]:
+    """[lo, hi) grown to a side of whole READ_SIDE_STEPs (or the page's side) and moved to start
+    on a multiple of ``align``, inside [0, n).
+
+    The net pads its input to whole cells of its grid, so those are filled with the page, not
+    blank. And the CPU backends set up their kernels once per input size (about 45 ms the
+    first time, at 512², in bf16): windows of a few sizes hit that cache, windows of any size
+    would miss it on nearly every page."""
+    if align == 1:
+        return lo, min(n, hi)
+    lo -= lo % align
+    side = -(-(hi - lo) // READ_SIDE_STEP) * READ_SIDE_STEP
+    if side >= n:
+        return 0, n
+    lo = min(lo, (n - side) // align * align)  # moved back inside the page, on the grid
+    return lo, lo + side if lo + side >= min(hi, n) else n
 
 
 def working_page(

@@ -46,11 +46,18 @@ def test_window_lies_on_the_grid_round_the_ink():
     page = page_with_sketch()
     pg = working_page(page, align=16)
     y0, y1, x0, x1 = pg.window
-    assert y0 % 16 == 0 and x0 % 16 == 0 and (y1 - y0) % 16 == 0 and (x1 - x0) % 16 == 0
+    assert y0 % 16 == 0 and x0 % 16 == 0
+    # Sides in whole steps (the backends set up kernels once per size), or up to the page's edge.
+    step = graph.READ_SIDE_STEP
+    assert (y1 - y0) % step == 0 or y1 == 480
+    assert (x1 - x0) % step == 0 or x1 == 720
     ink_rows, ink_cols = np.flatnonzero(pg.work_ink.any(1)), np.flatnonzero(pg.work_ink.any(0))
     assert y0 <= ink_rows[0] - graph.READ_MARGIN and x0 <= ink_cols[0] - graph.READ_MARGIN
     assert y1 >= ink_rows[-1] + graph.READ_MARGIN and x1 >= ink_cols[-1] + graph.READ_MARGIN
-    assert (y1 - y0) * (x1 - x0) < 0.25 * page.size  # a corner sketch: a quarter of the page
+    assert (y1 - y0) * (x1 - x0) < 0.3 * page.size  # a corner sketch: under a third of the page
+    # The same sketch a few pixels away reads through a window of the same size.
+    moved = working_page(np.roll(page, (-7, -23), axis=(0, 1)), align=16).window
+    assert (moved[1] - moved[0], moved[3] - moved[2]) == (y1 - y0, x1 - x0)
     # No grid known: the whole page. The classical masks have no grid: a tight window.
     assert working_page(page, align=None).window == (0, 480, 0, 720)
     assert working_page(page, align=1).window[2] == ink_cols[0] - graph.READ_MARGIN - 1
