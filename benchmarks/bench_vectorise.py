@@ -37,8 +37,11 @@ from daemon.vector.graph import (  # noqa: E402
     binarise,
     default_segmenter,
     masks_from_labels,
+    page_window,
+    segmenter_stride,
     vectorise,
     vectorise_masks,
+    working_page,
 )
 from daemon.vector.metrics import (  # noqa: E402
     Drawing,
@@ -191,10 +194,9 @@ def fp32_twin(seg):  # noqa: ANN001, ANN201 - a Segmenter or None
             os.environ["DHI_SEG_BACKEND"] = old
 
 
-def methods(seg) -> dict[str, Callable]:
+def methods(seg, twin=None) -> dict[str, Callable]:  # noqa: ANN001 - Segmenters or None
     dhi_name = "DHI (U-Net masks)" if seg is not None else "DHI (classical masks, no weights)"
     segm = seg if seg is not None else "classical"
-    twin = fp32_twin(seg)
 
     def dhi(i_max: int) -> Callable:
         return lambda s: dhi_drawing(vectorise(s.image, VectorParams(i_max=i_max), segm))
@@ -230,17 +232,33 @@ def methods(seg) -> dict[str, Callable]:
     return out
 
 
+def warm_up_windows(samples: list, nets: list) -> None:
+    """Run each net once at every window size the drawings will be read at. The CPU backends
+    set up their kernels once per input size (in bf16 about 45 ms more for the first pass
+    at 512²), and a running daemon has done so for the sizes it keeps seeing; timed cold, the
+    first method on each new size would carry it (docs/vectorise.md, step 0)."""
+    for net in (n for n in nets if n is not None):
+        seen: set[tuple[int, ...]] = set()
+        for _, s in samples:
+            gray = page_window(working_page(s.image, align=segmenter_stride(net)))[0]
+            if gray.shape not in seen:
+                seen.add(gray.shape)
+                net.predict(gray)
+
+
 def quality_table(
     per_source: int,
     pens: tuple[float, ...],
     sources: tuple[str, ...] = ("hershey", "kanjivg", "doodle"),
 ) -> list[str]:
     seg = default_segmenter()
-    ms = methods(seg)
+    twin = fp32_twin(seg)
+    ms = methods(seg, twin)
     scores: dict[tuple[str, float], list[dict]] = {}
     times: dict[tuple[str, float], list[float]] = {}
     guo_hall(np.full((16, 16), 255, np.uint8) - np.eye(16, dtype=np.uint8) * 255)  # JIT warm-up
     samples = list(drawings(per_source, pens, sources))
+    warm_up_windows(samples, [seg, twin])
     from tqdm import tqdm
 
     for pen, s in tqdm(samples, unit="drawing", file=sys.stderr):
