@@ -536,8 +536,9 @@ def working_page(
     align: int | None = 1,
 ) -> WorkingPage:
     """Check, level and binarise an image, and choose the scale and the window it is read at
-    (``align``: the segmenter's stride, None for the whole page); raises VectoriseError for input that is no drawing. The
-    batched daemon op calls it too, so the net segments exactly what the graph stage reads."""
+    (``align``: the segmenter's stride, None for the whole page); raises VectoriseError for
+    input that is no drawing. The batched daemon op calls it too, so the net segments exactly
+    what the graph stage reads."""
     prm = params or VectorParams()
     gray, uneven = drawing_gray(image, invert, prm.level)
     paper = paper_grain(gray)
