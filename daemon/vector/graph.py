@@ -278,9 +278,9 @@ def classical_masks(ink: np.ndarray, pen_width: float) -> np.ndarray:
 def _segment(
     gray: np.ndarray, ink: np.ndarray, pen_width: float, segmenter: Any
 ) -> tuple[np.ndarray, str, float]:
-    """Masks, the segmenter's name and the vertex threshold calibrated for its masks."""
-    if segmenter == "auto":
-        segmenter = default_segmenter()
+    """Masks, the segmenter's name and the vertex threshold calibrated for its masks
+    (``segmenter``: None or "classical", or an object with ``predict``; `vectorise` has
+    resolved "auto")."""
     if segmenter is None or segmenter == "classical":
         return classical_masks(ink, pen_width), "classical", VERTEX_THRESHOLD
     probs = np.asarray(segmenter.predict(gray), dtype=np.float32)
