@@ -169,6 +169,24 @@ def test_hershey_and_kanji_splits_are_disjoint_by_source_drawing() -> None:
             assert code_split.setdefault(code, split) == split
 
 
+def test_kanji_are_listed_in_a_fair_fixed_order() -> None:
+    """Drawing i of a split is a fair draw of its kanji, not the i-th code point: sorted,
+    the first validation and test "kanji" were punctuation, Latin letters and kana, and a
+    training epoch read one run of neighbouring code points."""
+    from training.lines import kanjivg
+
+    for split in ("train", "val", "test"):
+        files = kanjivg.kanji_files(split)
+        assert list(files) != sorted(files)
+        assert sorted(files) == sorted(set(files))  # each file once
+        head = files[:100]
+        ideographs = [n for n in head if int(n[:5], 16) >= 0x4E00]
+        assert len(ideographs) >= 80, head  # the split is ~97 % ideographs
+    first = kanjivg.kanji_files("test")[:20]
+    kanjivg.kanji_files.cache_clear()
+    assert kanjivg.kanji_files("test")[:20] == first  # a fixed order: the held-out set stays put
+
+
 def test_pen_width_range_and_bad_inputs() -> None:
     thin = make_sample("hershey", "train", 1, pen_width=1.0, augment=False)
     thick = make_sample("hershey", "train", 1, pen_width=9.0, augment=False)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from training.lines.splits import check_split, split_of
+from training.lines.splits import check_split, split_of, stable_seed
 
 FLATTEN_STEP = 1.0  # KanjiVG units (the box is 109 units wide)
 
@@ -47,10 +47,15 @@ def kanji_dir() -> Path:
 
 @cache
 def kanji_files(split: str) -> tuple[str, ...]:
+    """The split's SVG files in a fixed pseudo-random order, so that drawing i is a fair draw
+    from the split. In code-point order the first files are punctuation, digits, Latin
+    letters and kana: the first 24 validation "kanji" had 2.5 strokes on average against
+    12.7 for the split, and each training epoch read one run of neighbouring code points."""
     check_split(split)
     names = sorted(p.name for p in kanji_dir().glob("*.svg"))
     # The code point (before any '-Variant') is the source drawing id.
-    return tuple(n for n in names if split_of(f"kanjivg:{n[:-4].split('-')[0]}") == split)
+    mine = [n for n in names if split_of(f"kanjivg:{n[:-4].split('-')[0]}") == split]
+    return tuple(sorted(mine, key=lambda n: stable_seed("kanjivg-order", n)))
 
 
 @lru_cache(maxsize=4096)
