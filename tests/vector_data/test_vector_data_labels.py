@@ -169,6 +169,25 @@ def test_hershey_and_kanji_splits_are_disjoint_by_source_drawing() -> None:
             assert code_split.setdefault(code, split) == split
 
 
+def test_hershey_glyphs_drawn_twice_over_are_left_out() -> None:
+    """A glyph that runs over its own line (a bracket in every face, the script face's
+    digits) shows one line where its strokes say two; single lines, corners and crossings
+    stay."""
+    from training.lines import hershey
+
+    line = np.array([[0, 0], [20, 0]], np.float32)
+    assert hershey.doubled_share([line, line + [0, 0.5]]) > 0.9  # a double line
+    assert hershey.doubled_share([np.concatenate([line, line[::-1]])]) > 0.9  # retraced
+    corner = np.array([[0, 0], [20, 0], [20, 20]], np.float32)
+    cross = [line, np.array([[10, -10], [10, 10]], np.float32)]
+    assert hershey.doubled_share([corner]) == 0.0 and hershey.doubled_share(cross) < 0.2
+    for font in hershey.FONTS:
+        glyphs = hershey._font_glyphs(font)
+        assert "[" not in glyphs and "~" not in glyphs
+        assert {"A", "k", "r", "x"} <= set(glyphs)
+    assert "5" not in hershey._font_glyphs("scripts") and "5" in hershey._font_glyphs("futural")
+
+
 def test_kanji_are_listed_in_a_fair_fixed_order() -> None:
     """Drawing i of a split is a fair draw of its kanji, not the i-th code point: sorted,
     the first validation and test "kanji" were punctuation, Latin letters and kana, and a

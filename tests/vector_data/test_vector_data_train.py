@@ -268,7 +268,10 @@ def test_fine_tuning_starts_from_shipped_weights_and_records_them(tmp_path: Path
     train(first, quiet=True)
     shipped = export(tmp_path / "run" / "best.pt", "tinyseg", None, "tiny", tmp_path / "w")
     init = checkpoint.load_init(tmp_path / "w" / "tinyseg.pt")
-    trained = torch.load(tmp_path / "run" / "best.pt", weights_only=True)["model"]
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    trained = best["model"]
+    # The card names the commit the run trained at, recorded in its checkpoints at the start.
+    assert shipped["commit"] == best["commit"] != "" and shipped["card_commit"]
     for key, value in trained.items():
         if value.is_floating_point():
             assert torch.allclose(init["model"][key], value, atol=1e-2, rtol=1e-2), key
@@ -289,3 +292,31 @@ def test_fine_tuning_starts_from_shipped_weights_and_records_them(tmp_path: Path
     (tmp_path / "w" / "tinyseg.pt").write_bytes(b"broken")
     with pytest.raises(checkpoint.CheckpointError, match="shipped weights"):
         checkpoint.load_init(tmp_path / "w" / "tinyseg.pt")
+
+
+def test_git_commit_says_when_the_code_differs_from_it(tmp_path: Path) -> None:
+    import subprocess
+
+    from training.provenance import git_commit
+
+    assert git_commit(tmp_path) == "unknown"  # no checkout here
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+
+    git("init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    git("add", "a.py")
+    git("commit", "-qm", "one")
+    head = git("rev-parse", "HEAD")
+    assert git_commit(tmp_path) == head
+    (tmp_path / "new.py").write_text("")  # untracked files are not the run's code
+    assert git_commit(tmp_path) == head
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == head + "-dirty"

@@ -10,7 +10,6 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -22,17 +21,9 @@ from daemon.models.hatch_nets import build_generator, count_parameters
 from daemon.weights import WEIGHTS_DIR, sha256_file
 from training.hatch.dataset import read_grey, read_manifest
 from training.hatch.train import generator_state
+from training.provenance import git_commit
 
 MAX_WEIGHTS_BYTES = 30 * 1024 * 1024
-
-
-def git_commit(root: Path) -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def measure_framing(data_root: Path, ids: list[str], size: int, limit: int = 400) -> dict:

@@ -4,7 +4,9 @@ Only single-stroke faces are used: duplex and triplex faces trace each line
 twice, which would teach the net that a double line is one edge. The package's
 `cyrillic` (and `cyrilc_1`) faces are complex ones too (their "O" is three
 strokes, an outline and two inner arcs), so they are left out; no single-stroke
-Cyrillic face ships with it.
+Cyrillic face ships with it. Single-stroke faces still have a few glyphs drawn twice over
+(every face's brackets, braces and tilde; the script face's digits and most of its
+punctuation): a glyph that runs over more than half its own length twice is left out too.
 A sample is a short run of 1-4 glyphs of one font, so glyphs touch and cross
 like letters in handwriting; every glyph in it comes from the sample's split.
 """
@@ -18,6 +20,8 @@ import numpy as np
 from training.lines.splits import check_split, split_of
 
 FONTS = ("futural", "rowmans", "scripts", "greek")
+DOUBLE_GAP = 1.2  # font units (a capital is about 21 high)
+MAX_DOUBLED = 0.5
 
 
 @cache
@@ -29,10 +33,37 @@ def _font_glyphs(font: str) -> dict[str, list[np.ndarray]]:
     glyphs: dict[str, list[np.ndarray]] = {}
     for char, glyph in h.all_glyphs.items():
         strokes = [np.asarray(s, dtype=np.float32) for s in glyph.strokes if len(s) >= 2]
-        if strokes:
+        if strokes and doubled_share(strokes) <= MAX_DOUBLED:
             # Hershey y grows downwards already (the cap line is negative), as image rows do.
             glyphs[char] = strokes
     return glyphs
+
+
+def doubled_share(strokes: list[np.ndarray], step: float = 0.25) -> float:
+    """The share of a glyph's length that another part of it runs over (within
+    ``DOUBLE_GAP`` font units): another stroke, or the same stroke further along it."""
+    from scipy.spatial import cKDTree
+
+    pts, stroke, arc = [], [], []
+    for k, s in enumerate(strokes):
+        s = np.asarray(s, np.float64)
+        seg = np.hypot(*np.diff(s, axis=0).T)
+        along = np.concatenate([[0.0], np.cumsum(seg)])
+        t = np.linspace(0.0, along[-1], max(2, int(np.ceil(along[-1] / step)) + 1))
+        pts.append(np.stack([np.interp(t, along, s[:, 0]), np.interp(t, along, s[:, 1])], 1))
+        stroke.append(np.full(len(t), k))
+        arc.append(t)
+    p, sid, pos = np.concatenate(pts), np.concatenate(stroke), np.concatenate(arc)
+    pairs = cKDTree(p).query_pairs(DOUBLE_GAP, output_type="ndarray")
+    if not len(pairs):
+        return 0.0
+    i, j = pairs.T
+    # Points of one stroke within a few units of each other along it are neighbours, not a
+    # second pass; a sharp corner's arms are only near each other close to the corner.
+    over = (sid[i] != sid[j]) | (np.abs(pos[i] - pos[j]) > 4.0)
+    doubled = np.zeros(len(p), bool)
+    doubled[i[over]] = doubled[j[over]] = True
+    return float(doubled.mean())
 
 
 @cache

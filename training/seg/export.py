@@ -3,15 +3,15 @@
     python -m training.seg.export --checkpoint data/runs/seg/cpu-7343-mwx/best.pt \
         --eval out/eval-seg/metrics.json --name seg
 
-The card records the data, the training command, the commit (`git rev-parse HEAD`),
-the held-out metrics from `dhi eval-seg` and the sha256 of the weights file.
+The card records the data, the training command, the commit the run trained at (and the one
+the card was written at), the held-out metrics from `dhi eval-seg` and the sha256 of the
+weights file.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -19,18 +19,10 @@ from typing import Any
 import torch
 
 from daemon.weights import WEIGHTS_DIR, sha256_file
+from training.provenance import git_commit
 from training.seg import checkpoint
 
 MAX_BYTES = 10 * 1024 * 1024
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def parent_training(path: Path) -> dict[str, Any]:
@@ -121,7 +113,9 @@ def export(
             f"{cfg.get('run', {}).get('threads', 1)} torch thread(s)",
         },
         "command": command,
-        "commit": git_commit(),
+        # The code the run trained with (recorded at its start); the card is written later.
+        "commit": ck.get("commit") or git_commit(),
+        "card_commit": git_commit(),
         # A fine-tuned run starts from another run's weights: record that run too.
         **parent,
         "metrics": metrics,

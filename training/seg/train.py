@@ -31,6 +31,7 @@ from torch.utils.data.distributed import DistributedSampler
 from daemon.models.seg_unet import NetSpec, SegUNet, image_to_tensor
 from training.lines.augment import HardLooks
 from training.lines.sample import LineSample
+from training.provenance import git_commit
 from training.seg import checkpoint
 from training.seg.config import VAL_LOOKS, TrainConfig
 from training.seg.data import LinesDataset, fixed_set
@@ -234,6 +235,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
     elapsed_before = 0.0  # training seconds of earlier sessions of this run
     best: dict[str, Any] = {"miou": -1.0}
     ck: dict[str, Any] = {}  # the checkpoint resumed from, if any
+    run_commit = git_commit()  # the code this run trains with, for the model card
     if fresh and main:
         for p in (last_path, best_path, log_path):
             p.unlink(missing_ok=True)
@@ -254,6 +256,13 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
         step, epoch, batch_in_epoch = ck["step"], ck["epoch"], ck["batch_in_epoch"]
         best = ck.get("best", best)
         elapsed_before = float(ck.get("elapsed_s", 0.0))
+        if ck.get("commit", run_commit) != run_commit and main and not quiet:
+            print(
+                f"warning: {last_path} began at commit {ck['commit']}, the code is now at "
+                f"{run_commit}; the model card will name the first",
+                file=sys.stderr,
+            )
+        run_commit = ck.get("commit", run_commit)  # a resumed run keeps the commit it began at
         omega = torch.tensor(ck["omega"])
         if main and not quiet:
             print(f"resuming {cfg.run.name} from {last_path} at step {step}", file=sys.stderr)
@@ -331,6 +340,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
             "omega": omega.tolist(),
             "best": best,
             "elapsed_s": elapsed_before + time.time() - t_start,
+            "commit": run_commit,
         }
 
     stop_signal: list[int] = []
