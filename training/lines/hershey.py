@@ -17,6 +17,7 @@ from functools import cache
 
 import numpy as np
 
+from training.lines.labels import arc_length
 from training.lines.splits import check_split, split_of
 
 FONTS = ("futural", "rowmans", "scripts", "greek")
@@ -47,8 +48,7 @@ def doubled_share(strokes: list[np.ndarray], step: float = 0.25) -> float:
     pts, stroke, arc = [], [], []
     for k, s in enumerate(strokes):
         s = np.asarray(s, np.float64)
-        seg = np.hypot(*np.diff(s, axis=0).T)
-        along = np.concatenate([[0.0], np.cumsum(seg)])
+        along = arc_length(s)
         t = np.linspace(0.0, along[-1], max(2, int(np.ceil(along[-1] / step)) + 1))
         pts.append(np.stack([np.interp(t, along, s[:, 0]), np.interp(t, along, s[:, 1])], 1))
         stroke.append(np.full(len(t), k))

@@ -41,7 +41,7 @@ class Candidate:
     kind: str  # "end", "corner", "cross"
 
 
-def _arc_length(stroke: np.ndarray) -> np.ndarray:
+def arc_length(stroke: np.ndarray) -> np.ndarray:
     seg = np.linalg.norm(np.diff(stroke.astype(np.float64), axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(seg)])
 
@@ -54,7 +54,7 @@ def is_closed(stroke: np.ndarray, pen_width: float) -> bool:
 
 def corners(stroke: np.ndarray, window: float, closed: bool) -> list[tuple[float, np.ndarray]]:
     """(arc length, point) of each corner: local maxima of the turning angle above 45°."""
-    s = _arc_length(stroke)
+    s = arc_length(stroke)
     total = float(s[-1])
     if total < 2 * window:
         return []
@@ -97,7 +97,7 @@ def _segments(strokes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.nda
     for k, st in enumerate(strokes):
         if len(st) < 2:
             continue
-        s = _arc_length(st)
+        s = arc_length(st)
         a.append(st[:-1])
         b.append(st[1:])
         sid.append(np.full(len(st) - 1, k))
@@ -202,7 +202,7 @@ def touches(
     d = seg_b - seg_a
     length = np.linalg.norm(d, axis=1)
     lo, hi = np.minimum(seg_a, seg_b) - reach, np.maximum(seg_a, seg_b) + reach
-    arc = [_arc_length(st) for st in strokes]
+    arc = [arc_length(st) for st in strokes]
     out = []
     for k, st in enumerate(strokes):
         if closed[k] or len(st) < 2:
@@ -247,7 +247,7 @@ def find_graph(
     for k, st in enumerate(strokes):
         if len(st) == 0:
             continue
-        s = _arc_length(st)
+        s = arc_length(st)
         if not closed[k]:
             cands.append(Candidate(st[0].astype(np.float64), k, 0.0, "end"))
             if len(st) > 1 and s[-1] > 0:
@@ -318,7 +318,7 @@ def find_graph(
     for k, items in per_stroke.items():
         items.sort()
         st = strokes[k].astype(np.float64)
-        arc = _arc_length(st)
+        arc = arc_length(st)
         total = float(arc[-1])
         if closed[k] and len(items) >= 1:
             items.append((items[0][0] + total, items[0][1]))
