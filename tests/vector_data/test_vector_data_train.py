@@ -95,6 +95,17 @@ def test_bf16_autocast_training_lowers_the_loss_and_keeps_fp32_weights(tmp_path:
     assert all(t.dtype in (torch.float32, torch.int64) for t in weights.values())
 
 
+def test_bf16_run_ends_in_fp32_after_amp_until(tmp_path: Path) -> None:
+    """Steps past run.amp_until of the schedule run their forward pass in fp32, and the log
+    says which precision each step ran in."""
+    train(load_config(tiny(tmp_path, run={"amp": "bf16", "amp_until": 0.5})), quiet=True)
+    recs = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    precision = [r["bf16"] for r in recs if "loss" in r and "val" not in r]
+    # 16 steps after 1 of warm-up: progress (step - 1) / 15 passes 0.5 at step 9 (logged as 9).
+    assert precision == [True] * 8 + [False] * 8
+    assert all(r["loss"] == r["loss"] for r in recs if "loss" in r)  # finite, not NaN
+
+
 def test_weight_average_is_what_validation_and_best_pt_see_and_it_resumes(
     tmp_path: Path,
 ) -> None:
@@ -153,6 +164,8 @@ def test_bad_configs_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixt
             from_dict({"data": {"val_looks": looks}})
     with pytest.raises(ConfigError, match="run.amp 'fp8' is unknown"):
         from_dict({"run": {"amp": "fp8"}})
+    with pytest.raises(ConfigError, match="run.amp_until = 1.5 is a share of the schedule"):
+        from_dict({"run": {"amp_until": 1.5}})
     with pytest.raises(ConfigError, match="optim.ema = 1.0 is a decay"):
         from_dict({"optim": {"ema": 1.0}})
     with pytest.raises(ConfigError, match="uneven_light = -0.1 is a share"):

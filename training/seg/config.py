@@ -38,6 +38,11 @@ class RunConfig:
     # the loss stay fp32). On a CPU with bf16 in hardware a step takes about half the time
     # (benchmarks/bench_train_step.py), and the daemon reads with bf16 there anyway.
     amp: str = "off"  # off | bf16
+    # With amp = "bf16": the share of the schedule (its time or steps, as the learning rate
+    # reads it) after which the forward passes run in fp32. Late in a cosine schedule Adam's
+    # steps are smaller than bf16's resolution of most weights, and a bf16 run then drifts in
+    # directions its own forward pass cannot see (docs/segmentation.md, "Session 17").
+    amp_until: float = 1.0
 
 
 # Validation looks (data.val_looks) as (faint_ink, uneven_light) shares of training.lines.HardLooks.
@@ -166,6 +171,10 @@ def validate(cfg: TrainConfig) -> None:
         )
     if cfg.run.amp not in ("off", "bf16"):
         raise ConfigError(f"run.amp {cfg.run.amp!r} is unknown: use off or bf16")
+    if not 0.0 <= cfg.run.amp_until <= 1.0:
+        raise ConfigError(
+            f"run.amp_until = {cfg.run.amp_until} is a share of the schedule: use 0..1"
+        )
     if cfg.run.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(f"run.device {cfg.run.device!r} is unknown: use auto, cpu or cuda")
     for section, key, value, low in (

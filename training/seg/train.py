@@ -110,18 +110,33 @@ def pick_device(name: str) -> torch.device:
     return torch.device("cpu")
 
 
+def schedule_progress(cfg: TrainConfig, step: int, elapsed_s: float = 0.0) -> float:
+    """How far the run is through its schedule after warm-up, 0..1: by steps, or with
+    "cosine-time" by the time budget when that runs out first (on a shared CPU the step rate
+    is unknown)."""
+    o = cfg.optim
+    t = min(1.0, max(0, step - o.warmup) / max(1, o.steps - o.warmup))
+    if o.schedule == "cosine-time" and cfg.run.max_minutes > 0:
+        t = max(t, min(1.0, elapsed_s / (cfg.run.max_minutes * 60)))
+    return t
+
+
 def lr_at(cfg: TrainConfig, step: int, elapsed_s: float = 0.0) -> float:
-    """Warm-up, then cosine decay to 2% over the steps (or over the time budget, whichever
-    runs out first, with schedule "cosine-time": on a shared CPU the step rate is unknown)."""
+    """Warm-up, then cosine decay to 2% over the schedule (schedule_progress)."""
     o = cfg.optim
     if step < o.warmup:
         return o.lr * (step + 1) / o.warmup
     if o.schedule == "constant":
         return o.lr
-    t = min(1.0, (step - o.warmup) / max(1, o.steps - o.warmup))
-    if o.schedule == "cosine-time" and cfg.run.max_minutes > 0:
-        t = max(t, min(1.0, elapsed_s / (cfg.run.max_minutes * 60)))
+    t = schedule_progress(cfg, step, elapsed_s)
     return o.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def bf16_at(cfg: TrainConfig, step: int, elapsed_s: float = 0.0) -> bool:
+    """Whether this step's forward pass runs under bf16 autocast (run.amp, run.amp_until)."""
+    if cfg.run.amp != "bf16":
+        return False
+    return cfg.run.amp_until >= 1.0 or schedule_progress(cfg, step, elapsed_s) < cfg.run.amp_until
 
 
 def make_optimizer(cfg: TrainConfig, params: Any) -> torch.optim.Optimizer:
@@ -394,11 +409,12 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                 worker_init_fn=_worker_init,
             )
             for images, labels in loader:
+                now = elapsed_before + time.time() - t_start
                 for group in optim.param_groups:
-                    group["lr"] = lr_at(cfg, step, elapsed_before + time.time() - t_start)
+                    group["lr"] = lr_at(cfg, step, now)
                 x = image_to_tensor(images)[:, None].to(device, non_blocking=True)
                 y = labels.to(device, non_blocking=True)
-                with torch.autocast(device.type, torch.bfloat16, enabled=cfg.run.amp == "bf16"):
+                with torch.autocast(device.type, torch.bfloat16, enabled=bf16_at(cfg, step, now)):
                     logits = net(x)
                 loss = seg_loss(cfg.loss.kind, logits.float(), y, omega)
                 if not torch.isfinite(loss):
@@ -432,6 +448,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                                 "time": elapsed,
                                 "loss": float(np.mean(running)),
                                 "lr": optim.param_groups[0]["lr"],
+                                "bf16": bf16_at(cfg, step, now),
                             }
                         )
                         bar.set_description(f"{cfg.run.name} loss {np.mean(running):.4f}")
