@@ -363,6 +363,22 @@ def join_hidden_junctions(
     return _edge_list(adj) if changed else edges
 
 
+# Ink this much wider than the pen along a trunk (and 2 px wider at least: pixels quantise a
+# thin line's width) is two lines run as one: 1 to 2 pens wide, 1.5 on average.
+MERGED_PENS = 1.3
+
+
+def _merged_width(pts: np.ndarray, path: list[int], half_width: np.ndarray) -> float:
+    """The ink's median width over the middle half of a vertex path, px."""
+    q = pts[path]
+    total = float(_arc_lengths(q)[-1])
+    at = np.array([_along(pts, path, s) for s in np.linspace(0.25, 0.75, 9) * total])
+    h, w = half_width.shape
+    r = np.clip(np.round(at[:, 1]).astype(int), 0, h - 1)
+    c = np.clip(np.round(at[:, 0]).astype(int), 0, w - 1)
+    return 2.0 * float(np.median(half_width[r, c]))
+
+
 def move_forks_back(
     points: np.ndarray,
     edges: list[tuple[int, int]],
@@ -370,6 +386,7 @@ def move_forks_back(
     pen: float,
     max_shift: float,
     max_angle: float = 30.0,
+    ink: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """Move a traced fork whose two branches part at a shallow angle back to where the
     branches' lines meet on the trunk.
@@ -379,12 +396,16 @@ def move_forks_back(
     ``reach`` along it (past the bend of the skeleton at the fork); where two branches run
     within ``max_angle`` degrees of each other and the third leaves the other way, the lines
     through them meet on the trunk (within pen/2 + 2 px of it) at most ``max_shift`` px
-    back; the fork moves there and the trunk's chain vertices it passes go. A fork that an
-    island marked stays: the segmenter saw the junction there."""
+    back; the fork moves there and the trunk's chain vertices it passes go. When the trunk
+    ends there (within pen/2 + 2 px) at a stroke end or an island, the "fork" was a sharp
+    corner (or a junction) whose two sides run as one ink up to it: that vertex takes both
+    branches and the fork goes. A fork that an island marked stays: the segmenter saw the
+    junction there."""
     pts = np.asarray(points, np.float64).copy()
     adj = _adjacency(edges)
     reach = max(4.0 * pen, 10.0)
     cos_max = np.cos(np.radians(max_angle))
+    half_width = None  # of the ink: its distance transform, made when first needed
     changed = False
     for f in [v for v, nb in adj.items() if v >= n_islands and len(nb) == 3]:
         branches = [_walk(pts, adj, f, x, reach, n_islands)[0] for x in sorted(adj[f])]
@@ -410,7 +431,36 @@ def move_forks_back(
             continue
         meet = anchors[i] + np.linalg.solve(m, anchors[k] - anchors[i])[0] * dirs[i]
         shift = float((meet - pts[f]) @ back)
-        if not 0.0 < shift <= max_shift or length <= shift + 1.0:
+        if not 0.0 < shift <= max_shift + pen / 2 + 2:
+            continue
+        apex = trunk[-1]
+        ends_there = len(adj[apex]) == 1 or apex < n_islands
+        if ends_there and ink is not None and half_width is None:
+            half_width = cv2.distanceTransform(
+                ink.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+            )
+        merged = ends_there and (
+            float(np.hypot(*(meet - pts[apex]))) <= pen / 2 + 2
+            or (
+                half_width is not None
+                and _merged_width(pts, trunk, half_width) > max(MERGED_PENS * pen, pen + 2)
+            )
+        )
+        if merged:
+            # The trunk is only the two branches' merged ink up to where they meet: a sharp
+            # corner (a narrow "V"), no junction, or a junction the segmenter marked there.
+            # That vertex takes both branches.
+            for a, b in zip(trunk[:-1], trunk[1:], strict=True):
+                adj[a].discard(b)
+                adj[b].discard(a)
+            for x in list(adj[f]):
+                adj[x].discard(f)
+                adj[x].add(apex)
+                adj[apex].add(x)
+            adj[f] = set()
+            changed = True
+            continue
+        if shift > max_shift or length <= shift + 1.0:
             continue
         new = _along(pts, trunk, shift)
         if float(np.hypot(*(new - meet))) > pen / 2 + 2:

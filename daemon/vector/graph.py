@@ -379,7 +379,9 @@ def vectorise_masks(
     er.edges = drop_spurs(points, er.edges, pen)
     # Strokes whose inks run together past a junction fork late: give the junction back.
     er.edges = join_hidden_junctions(points, er.edges, len(verts), FORK_GAP_PENS * pen + 4)
-    points, er.edges = move_forks_back(points, er.edges, len(verts), pen, FORK_SHIFT_PENS * pen + 4)
+    points, er.edges = move_forks_back(
+        points, er.edges, len(verts), pen, FORK_SHIFT_PENS * pen + 4, ink=ink
+    )
     timings["edges"] = time.perf_counter() - t1
     # Chain vertices that no edge kept are not part of the drawing (islands stay: dots).
     used = np.zeros(len(points), bool)

@@ -17,7 +17,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 from skimage.feature import peak_local_max
-from skimage.morphology import skeletonize
+from skimage.morphology import skeletonize, thin
 
 
 @dataclass
@@ -435,6 +435,43 @@ def fill_pinholes(mask: np.ndarray, max_area: float) -> np.ndarray:
     return out
 
 
+THIN_PEN_MAX = 5.0
+
+
+def centreline(mask: np.ndarray, pen_width: float) -> np.ndarray:
+    """A one-pixel skeleton of a bool map: Zhang-Suen thinning, with its pieces re-thinned
+    where it left ink uncovered.
+
+    Zhang-Suen is fast but eats into a thin diagonal band from a blunt end (tens of px of a
+    2-3 px line at 45 degrees, where the ink was cut at an island or a stroke ends). A piece
+    with two pens' worth of inner pixels (not on its outline, where grain sits) farther than
+    pen/2 + 2 px from its skeleton is thinned again by Lam-Lee-Suen
+    thinning (``skimage.morphology.thin``), which keeps such bands, on that piece's bounding
+    box alone: over a whole page it costs ten times as much. Only for pens up to
+    ``THIN_PEN_MAX``: a thicker band keeps its skeleton, and there re-thinning found more
+    spurs than ink on validation drawings."""
+    skeleton = skeletonize(mask)
+    if pen_width > THIN_PEN_MAX or not mask.any():
+        return skeleton
+    far = cv2.distanceTransform((~skeleton).astype(np.uint8), cv2.DIST_L2, 3)
+    uncovered = mask & (far > max(pen_width / 2, 1.0) + 2.0)
+    if not uncovered.any():
+        return skeleton
+    # Only the band's inner pixels count (not its edge, where grain or a ragged outline sits).
+    uncovered &= cv2.distanceTransform(mask.view(np.uint8), cv2.DIST_L2, 3) > 1.2
+    if not uncovered.any():
+        return skeleton
+    pieces, n = _label8(mask)
+    lost = np.bincount(pieces[uncovered], minlength=n + 1)
+    bad = np.flatnonzero(lost >= 2 * pen_width)  # an eaten stretch is pens long
+    slices = ndimage.find_objects(pieces)
+    for k in bad[bad > 0]:
+        sl = slices[k - 1]
+        piece = pieces[sl] == k
+        skeleton[sl][piece] = thin(piece)[piece]
+    return skeleton
+
+
 @dataclass
 class Chains:
     """Degree-2 chain vertices and the pairs they may form (their trace neighbours)."""
@@ -477,7 +514,7 @@ def chain_vertices(
     edge_bin = support & ~grown
     if not edge_bin.any():
         return empty
-    skeleton = skeletonize(edge_bin)
+    skeleton = centreline(edge_bin, pen_width)
     # Distance from each pixel to the nearest island, and which island that is.
     # Distance to the nearest island (cv2: fast); which island, by a k-d tree of island pixels.
     if islands.any():
@@ -503,6 +540,25 @@ def chain_vertices(
             return None
         return int(island_of[island_tree.query((xi, yi))[1]])
 
+    # Thinning eats into a line's blunt end, several px on a diagonal one: where the ink was
+    # cut at an island's edge, the trace can stop beyond ``reach``. An end that still has
+    # unbroken ink (the traced support) straight to an island a little further is that island.
+    far_reach = reach + pen_width + 4.0
+
+    def island_by_ink(x: float, y: float) -> int | None:
+        isl = island_at(x, y)
+        xi, yi = int(round(x)), int(round(y))
+        if isl is not None or island_tree is None or near_island[yi, xi] > far_reach:
+            return isl
+        k = island_tree.query((xi, yi))[1]
+        q = island_tree.data[k]
+        steps = int(np.ceil(2 * np.hypot(q[0] - xi, q[1] - yi))) + 1
+        t = np.linspace(0.0, 1.0, steps)
+        on = support[
+            np.round(yi + t * (q[1] - yi)).astype(int), np.round(xi + t * (q[0] - xi)).astype(int)
+        ]
+        return int(island_of[k]) if on.all() else None
+
     # Branch nodes near an island are that island; the others are new vertices.
     node_vertex: list[int] = []
     for x, y in nodes:
@@ -515,11 +571,18 @@ def chain_vertices(
     all_points = lambda k: vertices.points[k] if k < n_isl else pts[k - n_isl]  # noqa: E731
     # A trace that brushes past an island (it slipped round a small disc at a sharp corner)
     # is cut there, so that its two sides become two edges of that vertex.
+    # Only a third island counts: a short piece between two islands runs close to both of
+    # them all along, and cutting it there would lose the edge it traces.
     pieces: list[_Arc] = []
     for arc in arcs:
         d = near_island[arc.path[:, 1].astype(int), arc.path[:, 0].astype(int)]
         touch = d <= grow + 1.5
         touch[[0, -1]] = False
+        if touch.any() and not arc.closed and island_tree is not None:
+            own = {_end_island(arc, side, node_vertex, n_isl, island_at) for side in (0, 1)}
+            at = np.flatnonzero(touch)
+            which = island_of[island_tree.query(arc.path[at])[1]]
+            touch[at[np.isin(which, [v for v in own if v is not None])]] = False
         if arc.closed or not touch.any():
             pieces.append(arc)
             continue
@@ -539,7 +602,7 @@ def chain_vertices(
         if not closed:
             for side, e in ((0, path[0]), (1, path[-1])):
                 node = arc.nodes[side]
-                end_vertex[side] = node_vertex[node] if node is not None else island_at(*e)
+                end_vertex[side] = node_vertex[node] if node is not None else island_by_ink(*e)
             if end_vertex[0] is not None:
                 path = np.concatenate([all_points(end_vertex[0])[None], path])
             if end_vertex[1] is not None:
@@ -599,6 +662,21 @@ def chain_vertices(
             if a != b:
                 links.add((min(a, b), max(a, b)))
     return Chains(arr[keep], links)
+
+
+def _end_island(
+    arc: _Arc,
+    side: int,
+    node_vertex: list[int],
+    n_isl: int,
+    island_at: Any,
+) -> int | None:
+    """The island an arc's end runs into (through its branch node, or by distance), if any."""
+    node = arc.nodes[side]
+    if node is not None:
+        v = node_vertex[node]
+        return v if v < n_isl else None
+    return island_at(*arc.path[-1 if side else 0])
 
 
 def island_radii(vertices: Vertices) -> np.ndarray:

@@ -519,3 +519,87 @@ def test_vector_fill_pinholes_takes_a_0_1_mask_too():
     mask[5, 5] = 0
     filled = fill_pinholes(mask, 4)
     assert filled.dtype == bool and filled[2:10, 2:10].all() and not filled[0].any()
+
+
+def _graph_of(polylines, vertices, size, pen):
+    from daemon.vector.graph import masks_from_labels, vectorise_masks
+
+    img, lab = draw(polylines, vertices, size, pen)
+    g = vectorise_masks(img, masks_from_labels(lab))
+    return g, degrees(len(g.vertices), g.edges)
+
+
+@pytest.mark.parametrize("pen", [2, 3])
+def test_vector_a_short_piece_between_two_corners_stays_an_edge(pen):
+    """Two corners 12 px apart: the ink between their islands runs close to both all along,
+    and must not be cut there as a trace brushing past a third island would be."""
+    corners = [(60, 40), (67, 50)]
+    line = [(20, 40), *corners, (110, 50)]
+    g, deg = _graph_of([line], [line[0], *corners, line[-1]], 128, pen)
+    assert np.count_nonzero(deg == 1) == 2 and np.count_nonzero(deg >= 3) == 0
+    assert len(graph_to_strokes(g.vertices, g.edges)) == 1
+
+
+def test_vector_a_thin_diagonal_band_is_traced_end_to_end():
+    """Zhang-Suen thinning eats a 2.8 px band at 45 degrees from its blunt end, here half of
+    it: the trace then ended mid-line and left the far end's island without an edge."""
+    import cv2
+
+    from daemon.vector.graph import masks_from_labels, vectorise_masks
+    from daemon.vector.vertices import centreline
+
+    img = np.full((128, 128), 255, np.uint8)
+    for r in range(30, 100):
+        img[r, r - 1 : r + 3] = 0  # 4 px across each row
+    labels = (img < 128).astype(np.uint8)
+    for x, y in ((30, 30), (100, 99)):
+        cv2.circle(labels, (x, y), 3, 2, -1)
+    g = vectorise_masks(img, masks_from_labels(labels))
+    deg = degrees(len(g.vertices), g.edges)
+    assert np.count_nonzero(deg == 0) == 0 and len(g.strokes) == 1
+    ends = g.vertices[deg == 1]
+    assert len(ends) == 2 and cKDTree(ends).query([(30, 30), (100, 99)])[0].max() < 1.5
+    rows = np.flatnonzero(centreline(img < 128, 2.8).any(axis=1))
+    assert rows.min() <= 32 and rows.max() >= 97  # the skeleton spans the band
+
+
+@pytest.mark.parametrize("pen", [2, 3, 4])
+def test_vector_a_diagonal_line_ends_at_its_islands(pen):
+    line = [(30, 30), (100, 100)]
+    g, deg = _graph_of([line], line, 128, pen)
+    ends = g.vertices[deg == 1]
+    assert len(ends) == 2 and cKDTree(ends).query(line)[0].max() < 1.5
+
+
+@pytest.mark.parametrize("pen, angle", [(2, 10), (4, 10), (8, 12)])
+def test_vector_a_narrow_v_whose_sides_run_as_one_ink_is_a_corner(pen, angle):
+    """Two lines meeting at a sharp corner run as one ink for a while before they part: the
+    trace forks there, and the fork with its stub of merged ink down to the corner would be
+    a junction and an end the drawing does not have (move_forks_back)."""
+    t = np.tan(np.radians(angle / 2))
+    apex, a, b = (80, 150), (80 - 130 * t, 20), (80 + 130 * t, 20)
+    g, deg = _graph_of([[a, apex, b]], [a, apex, b], 160, pen)
+    assert np.count_nonzero(deg >= 3) == 0 and np.count_nonzero(deg == 1) == 2
+    corner = g.vertices[np.argmax(g.vertices[:, 1])]
+    assert np.hypot(*(corner - apex)) < 2.0 and deg[np.argmax(g.vertices[:, 1])] == 2
+
+
+def test_vector_a_trace_that_stops_short_of_an_island_over_unbroken_ink_joins_it(monkeypatch):
+    """Thinning can stop a line's centreline several px short of the island its ink runs
+    into (on a diagonal 2-3 px line at a kanji stroke's start, 7 px): the trace's end joins
+    that island over the ink, not as a stroke end of its own."""
+    import daemon.vector.vertices as vertices
+
+    thinned = vertices.centreline
+
+    def stops_short(mask: np.ndarray, pen_width: float) -> np.ndarray:
+        sk = thinned(mask, pen_width)
+        yy, xx = np.mgrid[: mask.shape[0], : mask.shape[1]]
+        sk[np.hypot(xx - 30, yy - 30) < 12] = False  # 9 px short of the island's edge
+        return sk
+
+    monkeypatch.setattr(vertices, "centreline", stops_short)
+    line = [(30, 30), (100, 100)]
+    g, deg = _graph_of([line], line, 128, 2)
+    ends = g.vertices[deg == 1]
+    assert len(ends) == 2 and cKDTree(ends).query(line)[0].max() < 1.5
