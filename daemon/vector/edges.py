@@ -677,3 +677,71 @@ def infer_edges(
         history.append(current)
     eta_map = {(int(a), int(b)): float(e) for (a, b), e in zip(pairs, eta, strict=True)}
     return EdgeResult(current, history, iterations, n_candidates, eta_map)
+
+
+def split_corner_stubs(
+    points: np.ndarray,
+    edges: list[tuple[int, int]],
+    n_islands: int,
+    ink: np.ndarray,
+    pen: float,
+    max_turn: float = 150.0,
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """A corner island whose stroke runs on past it is a junction and a stroke end.
+
+    Where one stroke stops on another just past it (a kanji's corner, drawn as two strokes
+    with the first overshooting by a pen or so), the two vertices' islands merge into one,
+    and the graph has a corner there. The ink tells them apart: beyond a true corner a
+    stroke's ink stops within its cap (pen/2), past an overshoot it runs on. Along each of the
+    corner's two lines, continued through it, ink that runs on more than a pen and 2 px past
+    the island's centre is a stub: its tip becomes a stroke end, and the island (moved to
+    where the stub's line crosses the other stroke) a junction. (An overshoot shorter than
+    that, as at most kanji corners, stays a corner: the island's centre lies between the
+    junction and the end, and a clean corner's cap reaches pen/2 + 1 or so past it.)"""
+    pts = np.asarray(points, np.float64)
+    adj = _adjacency(edges)
+    h, w = ink.shape
+    step = 0.5
+    far = np.arange(step, pen + 16.0, step)
+    new_pts: list[np.ndarray] = []
+    new_edges: list[tuple[int, int]] = []
+    moved = pts.copy()
+    cos_turn = np.cos(np.radians(max_turn))
+    for v in range(n_islands):
+        nb = sorted(adj.get(v, ()))
+        if len(nb) != 2:
+            continue
+        u = [(pts[x] - pts[v]) / max(1e-9, float(np.hypot(*(pts[x] - pts[v])))) for x in nb]
+        if float(u[0] @ u[1]) < cos_turn:
+            continue  # (nearly) straight through: no corner
+        best = None
+        for k in (0, 1):
+            d = -u[k]
+            q = pts[v] + far[:, None] * d
+            c, r = np.round(q[:, 0]).astype(int), np.round(q[:, 1]).astype(int)
+            inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+            on = np.zeros(len(far), bool)
+            on[inside] = ink[r[inside], c[inside]] > 0
+            run = float(far[np.argmin(on)] - step) if not on.all() else float(far[-1])
+            tip = run - pen / 2
+            if tip > pen + 2 and (best is None or tip > best[0]):
+                best = (tip, k)
+        if best is None:
+            continue
+        tip, k = best
+        d = -u[k]
+        end = pts[v] + tip * d
+        # The junction: where the stub's line (back towards nb[k]) crosses the other stroke.
+        other = pts[nb[1 - k]]
+        m = np.array([d, -(pts[v] - other)]).T
+        if abs(float(np.linalg.det(m))) > 1e-6:
+            t = np.linalg.solve(m, other - end)
+            foot = end + t[0] * d
+            if float(np.hypot(*(foot - pts[v]))) <= pen:
+                moved[v] = foot
+        new_pts.append(end)
+        new_edges.append((v, len(pts) + len(new_pts) - 1))
+    if not new_pts:
+        return np.asarray(points), edges
+    out = np.concatenate([moved, np.asarray(new_pts)]).astype(np.asarray(points).dtype)
+    return out, sorted(set(edges) | set(new_edges))

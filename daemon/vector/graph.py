@@ -27,6 +27,7 @@ from daemon.vector.edges import (
     infer_edges,
     join_hidden_junctions,
     move_forks_back,
+    split_corner_stubs,
 )
 from daemon.vector.vertices import chain_vertices, fill_pinholes, find_vertices, island_radii
 
@@ -382,6 +383,8 @@ def vectorise_masks(
     points, er.edges = move_forks_back(
         points, er.edges, len(verts), pen, FORK_SHIFT_PENS * pen + 4, ink=ink
     )
+    # A stroke that runs on past a corner island is a junction and a stroke end.
+    points, er.edges = split_corner_stubs(points, er.edges, len(verts), ink, pen)
     timings["edges"] = time.perf_counter() - t1
     # Chain vertices that no edge kept are not part of the drawing (islands stay: dots).
     used = np.zeros(len(points), bool)

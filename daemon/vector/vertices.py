@@ -551,13 +551,8 @@ def chain_vertices(
         if isl is not None or island_tree is None or near_island[yi, xi] > far_reach:
             return isl
         k = island_tree.query((xi, yi))[1]
-        q = island_tree.data[k]
-        steps = int(np.ceil(2 * np.hypot(q[0] - xi, q[1] - yi))) + 1
-        t = np.linspace(0.0, 1.0, steps)
-        on = support[
-            np.round(yi + t * (q[1] - yi)).astype(int), np.round(xi + t * (q[0] - xi)).astype(int)
-        ]
-        return int(island_of[k]) if on.all() else None
+        ok = _on_ink(support, np.array([xi, yi], np.float64), island_tree.data[k])
+        return int(island_of[k]) if ok else None
 
     # Branch nodes near an island are that island; the others are new vertices.
     node_vertex: list[int] = []
@@ -662,6 +657,17 @@ def chain_vertices(
             if a != b:
                 links.add((min(a, b), max(a, b)))
     return Chains(arr[keep], links)
+
+
+def _on_ink(support: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the straight line from a to b (x, y) runs on ``support`` all the way."""
+    steps = int(np.ceil(2 * np.hypot(*(b - a)))) + 1
+    t = np.linspace(0.0, 1.0, steps)[:, None]
+    q = np.round(a + t * (b - a)).astype(int)
+    h, w = support.shape
+    if (q < 0).any() or (q[:, 0] >= w).any() or (q[:, 1] >= h).any():
+        return False
+    return bool(support[q[:, 1], q[:, 0]].all())
 
 
 def _end_island(

@@ -603,3 +603,23 @@ def test_vector_a_trace_that_stops_short_of_an_island_over_unbroken_ink_joins_it
     g, deg = _graph_of([line], line, 128, 2)
     ends = g.vertices[deg == 1]
     assert len(ends) == 2 and cKDTree(ends).query(line)[0].max() < 1.5
+
+
+def test_vector_a_stroke_running_on_past_a_corner_island_is_a_junction_and_an_end():
+    """A corner island where a stroke runs 20 px on past another (the trace took the stub
+    for a bulge of the corner): the corner becomes a junction on the crossed stroke and a
+    stroke end at the overshoot's tip; a clean corner stays one (split_corner_stubs)."""
+    from daemon.vector.edges import split_corner_stubs
+
+    pen = 3.0
+    img, _ = draw([[(50, 60), (50, 100)], [(10, 60), (70, 60)]], [], 128, int(pen))
+    pts = np.array([[52, 61], [10, 60], [50, 80], [50, 100]], float)
+    out, edges = split_corner_stubs(pts, [(0, 1), (0, 2), (2, 3)], 1, img < 128, pen)
+    assert sorted(edges) == [(0, 1), (0, 2), (0, 4), (2, 3)]
+    assert np.hypot(*(out[0] - (50, 60))) < pen  # the junction
+    assert np.hypot(*(out[4] - (70, 60))) < 2.0  # the stub's tip, within its cap
+    # An L corner (the strokes stop where they meet) keeps its corner.
+    img, _ = draw([[(10, 60), (50, 60), (50, 100)]], [], 128, int(pen))
+    pts = np.array([[50, 60], [10, 60], [50, 100]], float)
+    kept_pts, kept = split_corner_stubs(pts, [(0, 1), (0, 2)], 1, img < 128, pen)
+    assert kept == [(0, 1), (0, 2)] and np.array_equal(kept_pts, pts)
