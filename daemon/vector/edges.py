@@ -313,6 +313,20 @@ def _along(pts: np.ndarray, path: list[int], s: float) -> np.ndarray:
     return np.array([np.interp(s, cum, q[:, 0]), np.interp(s, cum, q[:, 1])])
 
 
+def _hand_over(adj: dict[int, set[int]], path: list[int], v: int) -> None:
+    """Drop the edges along ``path`` (from ``v`` to a fork at its end) and give the fork's
+    other edges to ``v``: the merged stretch of ink between them goes."""
+    fork = path[-1]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        adj[a].discard(b)
+        adj[b].discard(a)
+    for x in list(adj[fork]):
+        adj[x].discard(fork)
+        adj[x].add(v)
+        adj[v].add(x)
+    adj[fork] = set()
+
+
 def join_hidden_junctions(
     points: np.ndarray,
     edges: list[tuple[int, int]],
@@ -349,16 +363,7 @@ def join_hidden_junctions(
                 best = (length, path)
         if best is None:
             continue
-        path = best[1]
-        fork = path[-1]
-        for a, b in zip(path[:-1], path[1:], strict=True):
-            adj[a].discard(b)
-            adj[b].discard(a)
-        for x in list(adj[fork]):
-            adj[x].discard(fork)
-            adj[x].add(v)
-            adj[v].add(x)
-        adj[fork] = set()
+        _hand_over(adj, best[1], v)
         changed = True
     return _edge_list(adj) if changed else edges
 
@@ -450,14 +455,7 @@ def move_forks_back(
             # The trunk is only the two branches' merged ink up to where they meet: a sharp
             # corner (a narrow "V"), no junction, or a junction the segmenter marked there.
             # That vertex takes both branches.
-            for a, b in zip(trunk[:-1], trunk[1:], strict=True):
-                adj[a].discard(b)
-                adj[b].discard(a)
-            for x in list(adj[f]):
-                adj[x].discard(f)
-                adj[x].add(apex)
-                adj[apex].add(x)
-            adj[f] = set()
+            _hand_over(adj, trunk[::-1], apex)
             changed = True
             continue
         if shift > max_shift or length <= shift + 1.0:
