@@ -274,6 +274,35 @@ def drop_spurs(
     return [e for e in edges if (min(e), max(e)) not in removed] if removed else edges
 
 
+def join_close_ends(
+    points: np.ndarray, edges: list[tuple[int, int]], reach: float
+) -> list[tuple[int, int]]:
+    """Join stroke ends closer than ``reach`` px, nearest pairs first, each end once.
+
+    The labels count two stroke ends whose inks touch (within a pen width and the
+    anti-aliasing margin) as one vertex: two strokes drawn to meet rarely meet exactly. The
+    trace sees a gap there, and in faint pencil it breaks one stroke into pieces where the
+    ink fades for a pixel or two. (The graph stage asks for 2 pens + 2 px: thinning stops
+    each free trace end about pen/2 short of its ink's end.)"""
+    adj = _adjacency(edges)
+    ends = np.array([v for v, nb in adj.items() if len(nb) == 1], np.int64)
+    if len(ends) < 2:
+        return edges
+    pts = np.asarray(points, np.float64)[ends]
+    pairs = sorted(
+        cKDTree(pts).query_pairs(reach), key=lambda ab: float(np.hypot(*(pts[ab[0]] - pts[ab[1]])))
+    )
+    used: set[int] = set()
+    joined = []
+    for a, b in pairs:
+        u, v = int(ends[a]), int(ends[b])
+        if u in used or v in used or v in adj[u]:
+            continue
+        used.update((u, v))
+        joined.append((min(u, v), max(u, v)))
+    return sorted(set(edges) | set(joined)) if joined else edges
+
+
 def _adjacency(edges: list[tuple[int, int]]) -> dict[int, set[int]]:
     adj: dict[int, set[int]] = {}
     for a, b in edges:

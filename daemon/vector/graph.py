@@ -25,6 +25,7 @@ from daemon.vector.edges import (
     EdgeParams,
     drop_spurs,
     infer_edges,
+    join_close_ends,
     join_hidden_junctions,
     move_forks_back,
     split_corner_stubs,
@@ -385,6 +386,9 @@ def vectorise_masks(
     )
     # A stroke that runs on past a corner island is a junction and a stroke end.
     points, er.edges = split_corner_stubs(points, er.edges, len(verts), ink, pen)
+    # Stroke ends whose inks (nearly) touch are one vertex, as the labels count them (within
+    # a pen and 2 px); a free trace end stops about pen/2 short of its ink's end.
+    er.edges = join_close_ends(points, er.edges, 2.0 * pen + 2.0)
     timings["edges"] = time.perf_counter() - t1
     # Chain vertices that no edge kept are not part of the drawing (islands stay: dots).
     used = np.zeros(len(points), bool)

@@ -623,3 +623,14 @@ def test_vector_a_stroke_running_on_past_a_corner_island_is_a_junction_and_an_en
     pts = np.array([[50, 60], [10, 60], [50, 100]], float)
     kept_pts, kept = split_corner_stubs(pts, [(0, 1), (0, 2)], 1, img < 128, pen)
     assert kept == [(0, 1), (0, 2)] and np.array_equal(kept_pts, pts)
+
+
+@pytest.mark.parametrize("gap, pieces", [(3, 1), (9, 2)])
+def test_vector_stroke_ends_whose_inks_nearly_touch_are_joined(gap, pieces):
+    """A line broken by a gap under a pen width and 2 px (faint pencil fading for a pixel or
+    two, or two strokes drawn to meet) is one stroke, as the labels count it; a wider gap
+    leaves two (join_close_ends)."""
+    pen = 3
+    left, right = [(10, 60), (60, 60)], [(60 + gap + pen, 60), (118, 60)]
+    g, deg = _graph_of([left, right], [left[0], right[1]], 128, pen)
+    assert len(g.strokes) == pieces and np.count_nonzero(deg == 1) == 2 * pieces
