@@ -721,10 +721,11 @@ def split_corner_stubs(
     and the graph has a corner there. The ink tells them apart: beyond a true corner a
     stroke's ink stops within its cap (pen/2), past an overshoot it runs on. Along each of the
     corner's two lines, continued through it, ink that runs on more than a pen and 2 px past
-    the island's centre is a stub: its tip becomes a stroke end, and the island (moved to
-    where the stub's line crosses the other stroke) a junction. (An overshoot shorter than
-    that, as at most kanji corners, stays a corner: the island's centre lies between the
-    junction and the end, and a clean corner's cap reaches pen/2 + 1 or so past it.)"""
+    the island's centre is a stub: its tip becomes a stroke end, and the island a junction.
+    (An overshoot shorter than that, as at most kanji corners, stays a corner: the island's
+    centre lies between the junction and the end, and a clean corner's cap reaches pen/2 + 1
+    or so past it. Moving the junction onto the crossed stroke's line made the graphs worse
+    on validation drawings.)"""
     pts = np.asarray(points, np.float64)
     adj = _adjacency(edges)
     h, w = ink.shape
@@ -732,7 +733,6 @@ def split_corner_stubs(
     far = np.arange(step, pen + 16.0, step)
     new_pts: list[np.ndarray] = []
     new_edges: list[tuple[int, int]] = []
-    moved = pts.copy()
     cos_turn = np.cos(np.radians(max_turn))
     for v in range(n_islands):
         nb = sorted(adj.get(v, ()))
@@ -756,19 +756,9 @@ def split_corner_stubs(
         if best is None:
             continue
         tip, k = best
-        d = -u[k]
-        end = pts[v] + tip * d
-        # The junction: where the stub's line (back towards nb[k]) crosses the other stroke.
-        other = pts[nb[1 - k]]
-        m = np.array([d, -(pts[v] - other)]).T
-        if abs(float(np.linalg.det(m))) > 1e-6:
-            t = np.linalg.solve(m, other - end)
-            foot = end + t[0] * d
-            if float(np.hypot(*(foot - pts[v]))) <= pen:
-                moved[v] = foot
-        new_pts.append(end)
+        new_pts.append(pts[v] - tip * u[k])
         new_edges.append((v, len(pts) + len(new_pts) - 1))
     if not new_pts:
         return np.asarray(points), edges
-    out = np.concatenate([moved, np.asarray(new_pts)]).astype(np.asarray(points).dtype)
+    out = np.concatenate([pts, np.asarray(new_pts)]).astype(np.asarray(points).dtype)
     return out, sorted(set(edges) | set(new_edges))
