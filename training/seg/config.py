@@ -39,9 +39,9 @@ class RunConfig:
     # (benchmarks/bench_train_step.py), and the daemon reads with bf16 there anyway.
     amp: str = "off"  # off | bf16
     # With amp = "bf16": the share of the schedule (its time or steps, as the learning rate
-    # reads it) after which the forward passes run in fp32. Late in a cosine schedule Adam's
-    # steps are smaller than bf16's resolution of most weights, and a bf16 run then drifts in
-    # directions its own forward pass cannot see (docs/segmentation.md, "Session 17").
+    # reads it) after which the forward passes run in fp32. The ninth leg, bf16 throughout,
+    # collapsed late on every look; the tenth, fp32 from halfway, held its usual and faint
+    # looks (lamp-lit pages drifted in both: docs/segmentation.md, "Session 17").
     amp_until: float = 1.0
 
 
