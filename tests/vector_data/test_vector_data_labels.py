@@ -69,6 +69,30 @@ def test_an_end_on_another_stroke_is_a_t_junction_that_splits_it() -> None:
     assert len(v) == 4 and len(edges) == 2
 
 
+def test_a_corner_whose_tip_lands_on_another_stroke_is_a_junction() -> None:
+    # A "V" whose tip stops 3 px short of a bar (their 2-px inks meet): in the raster four
+    # ink arms meet there, so the truth has one degree-4 vertex on the bar, not a corner
+    # beside a bar that runs past it.
+    bar = pts((10, 50), (90, 50))
+    vee = pts((30, 10), (50, 47), (70, 10))
+    v, edges, kinds = L.find_graph([bar, vee], pen_width=2.0)
+    t = int(np.argmin(np.hypot(*(v - [50, 50]).T)))
+    assert near(v, 50, 50, 1e-3) and kinds[t] == "cross"
+    assert sum(t in e for e in edges) == 4 and len(v) == 5
+    # 6 px short, the inks do not meet: a corner, and the bar stays one edge.
+    v, edges, kinds = L.find_graph([bar, pts((30, 10), (50, 44), (70, 10))], pen_width=2.0)
+    assert len(v) == 5 and len(edges) == 3 and kinds.count("corner") == 1
+    # A closed triangle's corners lie next to its own sides, however the stroke is
+    # numbered round: no corner is taken for a touch of its own stroke.
+    tri = pts((20, 80), (80, 80), (50, 20), (20, 80))
+    v, edges, kinds = L.find_graph([tri], pen_width=2.0)
+    assert kinds.count("corner") == 3 and kinds.count("cross") == 0 and len(edges) == 3
+    # A wide tip that pokes 3 px through the bar crosses it: the two crossings (5.6 px
+    # apart) are the vertices, and the tip is a corner past the bar.
+    v, edges, kinds = L.find_graph([bar, pts((10, 10), (50, 53), (90, 10))], pen_width=2.0)
+    assert kinds.count("cross") == 2 and kinds.count("corner") == 1
+
+
 def test_stroke_ends_that_meet_are_one_vertex() -> None:
     # Two strokes drawn to meet at a corner, ends 3.5 px apart at a 2-px pen: one vertex.
     a, b = pts((10, 10), (50, 50)), pts((53.5, 50), (90, 10))

@@ -185,15 +185,19 @@ def intersections(
 
 
 def touches(
-    strokes: list[np.ndarray], closed: list[bool], pen_width: float
+    strokes: list[np.ndarray],
+    closed: list[bool],
+    pen_width: float,
+    points: list[tuple[int, float, np.ndarray]] | None = None,
 ) -> list[tuple[int, float, int, float, np.ndarray]]:
-    """T-junctions: open-stroke ends that land on another stroke's ink without crossing it.
+    """T-junctions: points that land on another stroke's ink without crossing it.
 
-    As (stroke of the end, its s, stroke touched, s there, foot point). An end counts when
-    it lies within a pen width (plus the anti-aliasing margin) of a segment (the two lines'
-    ink then meets), that segment is
-    not next to the end along its own stroke, and the foot is not itself near an end of the
-    touched stroke (two ends that meet are one vertex already, merged by distance).
+    ``points`` are (stroke, s, xy); by default the open strokes' ends. As (stroke of the
+    point, its s, stroke touched, s there, foot point). A point counts when it lies within
+    a pen width (plus the anti-aliasing margin) of a segment (the two lines' ink then
+    meets), that segment is not next to the point along its own stroke (measured round a
+    closed stroke), and the foot is not itself near an end of the touched stroke (two ends
+    that meet are one vertex already, merged by distance).
     """
     seg_a, seg_b, meta, s0 = _segments(strokes)
     if len(seg_a) == 0:
@@ -203,37 +207,44 @@ def touches(
     length = np.linalg.norm(d, axis=1)
     lo, hi = np.minimum(seg_a, seg_b) - reach, np.maximum(seg_a, seg_b) + reach
     arc = [arc_length(st) for st in strokes]
+    if points is None:
+        points = [
+            (k, s_end, end)
+            for k, st in enumerate(strokes)
+            if not closed[k] and len(st) >= 2
+            for s_end, end in ((0.0, st[0]), (float(arc[k][-1]), st[-1]))
+        ]
     out = []
-    for k, st in enumerate(strokes):
-        if closed[k] or len(st) < 2:
+    for k, s_here, here in points:
+        here = np.asarray(here, np.float64)
+        near = np.flatnonzero(np.all((here >= lo) & (here <= hi), axis=1))
+        if len(near) == 0:
             continue
-        for s_end, end in ((0.0, st[0]), (float(arc[k][-1]), st[-1])):
-            end = end.astype(np.float64)
-            near = np.flatnonzero(np.all((end >= lo) & (end <= hi), axis=1))
-            if len(near) == 0:
-                continue
-            t = np.clip(
-                np.einsum("ij,ij->i", end - seg_a[near], d[near])
-                / np.maximum(length[near] ** 2, 1e-12),
-                0.0,
-                1.0,
-            )
-            foot = seg_a[near] + t[:, None] * d[near]
-            dist = np.linalg.norm(foot - end, axis=1)
-            s_foot = s0[near, 0] + t * length[near]
-            other = meta[near, 0]
-            # On its own stroke, only a part far along the stroke can be touched (a "6").
-            own_far = np.abs(s_foot - s_end) > 3.0 * reach
-            ok = (dist <= reach) & ((other != k) | own_far)
-            if not ok.any():
-                continue
-            best = near[ok][np.argmin(dist[ok])]
-            j = int(np.flatnonzero(near == best)[0])
-            touched = int(other[j])
-            total = float(arc[touched][-1])
-            if not closed[touched] and min(s_foot[j], total - s_foot[j]) <= reach:
-                continue
-            out.append((k, s_end, touched, float(s_foot[j]), foot[j]))
+        t = np.clip(
+            np.einsum("ij,ij->i", here - seg_a[near], d[near])
+            / np.maximum(length[near] ** 2, 1e-12),
+            0.0,
+            1.0,
+        )
+        foot = seg_a[near] + t[:, None] * d[near]
+        dist = np.linalg.norm(foot - here, axis=1)
+        s_foot = s0[near, 0] + t * length[near]
+        other = meta[near, 0]
+        # On its own stroke, only a part far along the stroke can be touched (a "6").
+        along = np.abs(s_foot - s_here)
+        if closed[k]:
+            along = np.minimum(along, float(arc[k][-1]) - along)
+        own_far = along > 3.0 * reach
+        ok = (dist <= reach) & ((other != k) | own_far)
+        if not ok.any():
+            continue
+        best = near[ok][np.argmin(dist[ok])]
+        j = int(np.flatnonzero(near == best)[0])
+        touched = int(other[j])
+        total = float(arc[touched][-1])
+        if not closed[touched] and min(s_foot[j], total - s_foot[j]) <= reach:
+            continue
+        out.append((k, s_here, touched, float(s_foot[j]), foot[j]))
     return out
 
 
@@ -255,20 +266,37 @@ def find_graph(
         for sc, xy in corners(st, window, closed[k]):
             cands.append(Candidate(xy, k, sc, "corner"))
     crossing_ids: list[tuple[int, int]] = []
-    for k1, s1, k2, s2, xy in intersections(strokes, closed):
+    crossings = intersections(strokes, closed)
+    for k1, s1, k2, s2, xy in crossings:
         crossing_ids.append((len(cands), len(cands) + 1))
         cands.append(Candidate(xy, k1, s1, "cross"))
         cands.append(Candidate(xy, k2, s2, "cross"))
     # A T-junction splits the touched stroke where the end lands: the end's vertex moves to
     # the foot on the touched stroke (the junction is on that line, which the stem's end
-    # may stop short of) and joins a new vertex there: one degree-3 junction.
-    ends = {(c.stroke, c.s): n for n, c in enumerate(cands) if c.kind == "end"}
-    for k1, s1, k2, s2, foot in touches(strokes, closed, pen_width):
-        end_id = ends.get((k1, s1))
-        if end_id is None:
+    # may stop short of) and joins a new vertex there: one degree-3 junction. A corner
+    # whose tip lands on another stroke's ink is the same in the raster (a degree-4
+    # junction), unless its own stroke crosses that one nearby: that crossing is the vertex.
+    crossed: dict[tuple[int, int], list[float]] = {}
+    for k1, s1, k2, s2, _ in crossings:
+        crossed.setdefault((k1, k2), []).append(s1)
+        crossed.setdefault((k2, k1), []).append(s2)
+    reach = pen_width + 2.0
+    totals = [float(arc_length(st)[-1]) if len(st) else 0.0 for st in strokes]
+
+    def apart(k: int, a: float, b: float) -> float:
+        gap = abs(a - b)
+        return min(gap, totals[k] - gap) if closed[k] else gap
+
+    landing = {(c.stroke, c.s): n for n, c in enumerate(cands) if c.kind in ("end", "corner")}
+    points = [(c.stroke, c.s, c.xy) for c in cands if c.kind in ("end", "corner")]
+    for k1, s1, k2, s2, foot in touches(strokes, closed, pen_width, points):
+        here = landing[(k1, s1)]
+        if cands[here].kind == "corner" and any(
+            apart(k1, s, s1) <= 2.0 * reach for s in crossed.get((k1, k2), [])
+        ):
             continue
-        cands[end_id].xy = np.asarray(foot, np.float64)
-        crossing_ids.append((end_id, len(cands)))
+        cands[here].xy = np.asarray(foot, np.float64)
+        crossing_ids.append((here, len(cands)))
         cands.append(Candidate(np.asarray(foot, np.float64), k2, s2, "cross"))
     if not cands:
         return np.zeros((0, 2), np.float32), [], []
