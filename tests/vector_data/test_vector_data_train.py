@@ -101,8 +101,9 @@ def test_bf16_run_ends_in_fp32_after_amp_until(tmp_path: Path) -> None:
     train(load_config(tiny(tmp_path, run={"amp": "bf16", "amp_until": 0.5})), quiet=True)
     recs = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     precision = [r["bf16"] for r in recs if "loss" in r and "val" not in r]
-    # 16 steps after 1 of warm-up: progress (step - 1) / 15 passes 0.5 at step 9 (logged as 9).
-    assert precision == [True] * 8 + [False] * 8
+    # 16 steps after 1 of warm-up: progress (step - 1) / 15 passes 0.5 at step 9 (0-based),
+    # the tenth logged (a step is logged under its count, with the precision it ran in).
+    assert precision == [True] * 9 + [False] * 7
     assert all(r["loss"] == r["loss"] for r in recs if "loss" in r)  # finite, not NaN
 
 

@@ -414,7 +414,8 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                     group["lr"] = lr_at(cfg, step, now)
                 x = image_to_tensor(images)[:, None].to(device, non_blocking=True)
                 y = labels.to(device, non_blocking=True)
-                with torch.autocast(device.type, torch.bfloat16, enabled=bf16_at(cfg, step, now)):
+                in_bf16 = bf16_at(cfg, step, now)  # logged with the step it ran
+                with torch.autocast(device.type, torch.bfloat16, enabled=in_bf16):
                     logits = net(x)
                 loss = seg_loss(cfg.loss.kind, logits.float(), y, omega)
                 if not torch.isfinite(loss):
@@ -448,7 +449,7 @@ def train(cfg: TrainConfig, fresh: bool = False, quiet: bool = False) -> dict[st
                                 "time": elapsed,
                                 "loss": float(np.mean(running)),
                                 "lr": optim.param_groups[0]["lr"],
-                                "bf16": bf16_at(cfg, step, now),
+                                "bf16": in_bf16,
                             }
                         )
                         bar.set_description(f"{cfg.run.name} loss {np.mean(running):.4f}")
