@@ -554,6 +554,11 @@ def chain_vertices(
         ok = _on_ink(support, np.array([xi, yi], np.float64), island_tree.data[k])
         return int(island_of[k]) if ok else None
 
+    def end_vertex_of(arc: _Arc, side: int) -> int | None:
+        """The vertex an arc's end runs into: its branch node's, or an island's."""
+        node = arc.nodes[side]
+        return node_vertex[node] if node is not None else island_by_ink(*arc.path[-1 if side else 0])
+
     # Branch nodes near an island are that island; the others are new vertices.
     node_vertex: list[int] = []
     for x, y in nodes:
@@ -574,10 +579,10 @@ def chain_vertices(
         touch = d <= grow + 1.5
         touch[[0, -1]] = False
         if touch.any() and not arc.closed and island_tree is not None:
-            own = {_end_island(arc, side, node_vertex, n_isl, island_at) for side in (0, 1)}
+            own = {end_vertex_of(arc, side) for side in (0, 1)}
             at = np.flatnonzero(touch)
             which = island_of[island_tree.query(arc.path[at])[1]]
-            touch[at[np.isin(which, [v for v in own if v is not None])]] = False
+            touch[at[np.isin(which, [v for v in own if v is not None and v < n_isl])]] = False
         if arc.closed or not touch.any():
             pieces.append(arc)
             continue
@@ -595,9 +600,7 @@ def chain_vertices(
         # so the simplification measures its corners from where the edge will really start.
         end_vertex: list[int | None] = [None, None]
         if not closed:
-            for side, e in ((0, path[0]), (1, path[-1])):
-                node = arc.nodes[side]
-                end_vertex[side] = node_vertex[node] if node is not None else island_by_ink(*e)
+            end_vertex = [end_vertex_of(arc, 0), end_vertex_of(arc, 1)]
             if end_vertex[0] is not None:
                 path = np.concatenate([all_points(end_vertex[0])[None], path])
             if end_vertex[1] is not None:
@@ -668,21 +671,6 @@ def _on_ink(support: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
     if (q < 0).any() or (q[:, 0] >= w).any() or (q[:, 1] >= h).any():
         return False
     return bool(support[q[:, 1], q[:, 0]].all())
-
-
-def _end_island(
-    arc: _Arc,
-    side: int,
-    node_vertex: list[int],
-    n_isl: int,
-    island_at: Any,
-) -> int | None:
-    """The island an arc's end runs into (through its branch node, or by distance), if any."""
-    node = arc.nodes[side]
-    if node is not None:
-        v = node_vertex[node]
-        return v if v < n_isl else None
-    return island_at(*arc.path[-1 if side else 0])
 
 
 def island_radii(vertices: Vertices) -> np.ndarray:
