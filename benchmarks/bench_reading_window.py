@@ -40,16 +40,6 @@ def on_canvas(img: np.ndarray, shape: tuple[int, int], rng: np.random.Generator)
     return page
 
 
-class WholePage:
-    """The same net without a `stride`: the vectoriser then reads the whole page."""
-
-    def __init__(self, net) -> None:  # noqa: ANN001
-        self.net, self.name, self.vertex_threshold = net, net.name, net.vertex_threshold
-
-    def predict(self, gray: np.ndarray) -> np.ndarray:
-        return self.net.predict(gray)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-source", type=int, default=8)
@@ -62,7 +52,6 @@ def main(argv: list[str] | None = None) -> int:
     if net is None:
         print("no segmentation weights installed (daemon/weights/seg.pt)", file=sys.stderr)
         return 1
-    whole = WholePage(net)
     rng = np.random.default_rng(0)
     pages: dict[str, list[np.ndarray]] = {"512² test drawing": [], "on a 1024 x 768 canvas": []}
     for src in ("hershey", "kanjivg", "doodle"):
@@ -71,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
                 img = make_sample(src, "test", i, 512, pen).image
                 pages["512² test drawing"].append(img)
                 pages["on a 1024 x 768 canvas"].append(on_canvas(img, (768, 1024), rng))
-    prm = VectorParams()
+    prm, whole_page = VectorParams(), VectorParams(window=False)
     vectorise(pages["512² test drawing"][0], prm, net)  # warm-up: the net's first pass
     print(
         f"Reading window against whole page, {len(pages['512² test drawing'])} drawings "
@@ -87,11 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     for kind, imgs in pages.items():
         t_whole, t_win, areas, same = [], [], [], 0
         for k, img in enumerate(tqdm(imgs, desc=kind, unit="page", file=sys.stderr)):
-            order = [("window", net), ("whole", whole)]
+            order = [("window", prm), ("whole", whole_page)]
             got = {}
-            for tag, seg in order if k % 2 else order[::-1]:
+            for tag, params in order if k % 2 else order[::-1]:
                 t0 = time.perf_counter()
-                got[tag] = vectorise(img, prm, seg)
+                got[tag] = vectorise(img, params, net)
                 (t_win if tag == "window" else t_whole).append(time.perf_counter() - t0)
             a, b = got["window"], got["whole"]
             same += int(

@@ -67,6 +67,7 @@ class VectorParams:
     edge_threshold: float = 0.5
     level: bool = True  # divide out uneven paper lighting first (daemon/paper.py)
     rescale: bool = True  # read a page drawn with a pen over PEN_MAX px scaled down
+    window: bool = True  # read only a window round the ink (False: the whole page)
 
     def edge_params(self) -> EdgeParams:
         return EdgeParams(
@@ -624,7 +625,8 @@ def vectorise(
     if page is not None:
         pg = page
     else:
-        pg = working_page(image, prm, invert, segmenter_stride(segmenter))
+        align = segmenter_stride(segmenter) if prm.window else None
+        pg = working_page(image, prm, invert, align)
     gray, ink = page_window(pg)
     say(0.05, "segmenting")
     probs, name, threshold = _segment(gray, ink, pg.work_pen, segmenter)

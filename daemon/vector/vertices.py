@@ -557,7 +557,9 @@ def chain_vertices(
     def end_vertex_of(arc: _Arc, side: int) -> int | None:
         """The vertex an arc's end runs into: its branch node's, or an island's."""
         node = arc.nodes[side]
-        return node_vertex[node] if node is not None else island_by_ink(*arc.path[-1 if side else 0])
+        return (
+            node_vertex[node] if node is not None else island_by_ink(*arc.path[-1 if side else 0])
+        )
 
     # Branch nodes near an island are that island; the others are new vertices.
     node_vertex: list[int] = []

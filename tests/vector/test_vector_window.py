@@ -23,17 +23,6 @@ def page_with_sketch(h: int = 480, w: int = 720, seed: int = 0) -> np.ndarray:
     return page
 
 
-class WholePage:
-    """The shipped net with no `stride`: the vectoriser cannot know its grid, so it reads
-    the whole page (the behaviour before the window)."""
-
-    def __init__(self, net) -> None:  # noqa: ANN001
-        self.net, self.name, self.vertex_threshold = net, net.name, net.vertex_threshold
-
-    def predict(self, gray: np.ndarray) -> np.ndarray:
-        return self.net.predict(gray)
-
-
 @pytest.fixture(scope="module")
 def net():
     seg = load_default()
@@ -79,7 +68,7 @@ def test_windowed_graph_is_the_whole_page_graph_in_page_pixels(net):
     page = page_with_sketch()
     prm = VectorParams()
     windowed = vectorise(page, prm, net)
-    whole = vectorise(page, prm, WholePage(net))
+    whole = vectorise(page, VectorParams(window=False), net)
     assert len(windowed.edges) >= 4 and windowed.edges == whole.edges
     np.testing.assert_allclose(windowed.vertices, whole.vertices, atol=0.05)
     assert windowed.vertices[:, 0].min() > 480 and windowed.vertices[:, 1].min() > 280
