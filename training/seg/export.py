@@ -66,6 +66,8 @@ def export(
     # exporting over them would otherwise describe the new file as its own parent.
     init = cfg.get("run", {}).get("init_from")
     parent = {"init_from": parent_training(Path(init))} if init else {}
+    # And the code's commit: once the new weights are written the tree reads "-dirty".
+    card_commit = git_commit()
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in ck["model"].items()}
     out_dir.mkdir(parents=True, exist_ok=True)
     pt = out_dir / f"{name}.pt"
@@ -115,7 +117,7 @@ def export(
         "command": command,
         # The code the run trained with (recorded at its start); the card is written later.
         "commit": ck.get("commit") or git_commit(),
-        "card_commit": git_commit(),
+        "card_commit": card_commit,
         # A fine-tuned run starts from another run's weights: record that run too.
         **parent,
         "metrics": metrics,
