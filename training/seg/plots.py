@@ -39,12 +39,14 @@ def plot_runs(runs: list[Path], out_dir: Path, prefix: str = "") -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     fig_iou, ax_iou = plt.subplots(figsize=(6, 4), dpi=100)
     fig_loss, ax_loss = plt.subplots(figsize=(6, 4), dpi=100)
-    for run in runs:
+    labels = [_label(run) for run in runs]
+    if len(set(labels)) < len(labels):  # legs of one net: tell them apart by run
+        labels = [run.name for run in runs]
+    for run, label in zip(runs, labels, strict=True):
         _, val = read_metrics(run)
         if not val:
             continue
         steps = [r["step"] for r in val]
-        label = _label(run)
         (mean_line,) = ax_iou.plot(
             steps, [100 * r["val"]["miou"] for r in val], label=f"{label} mIoU"
         )
