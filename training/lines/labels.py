@@ -188,12 +188,12 @@ def touches(
     strokes: list[np.ndarray],
     closed: list[bool],
     pen_width: float,
-    points: list[tuple[int, float, np.ndarray]] | None = None,
+    points: list[tuple[int, float, np.ndarray]],
 ) -> list[tuple[int, float, int, float, np.ndarray]]:
     """T-junctions: points that land on another stroke's ink without crossing it.
 
-    ``points`` are (stroke, s, xy); by default the open strokes' ends. As (stroke of the
-    point, its s, stroke touched, s there, foot point). A point counts when it lies within
+    ``points`` are (stroke, s, xy): stroke ends and corners. As (stroke of the point, its
+    s, stroke touched, s there, foot point). A point counts when it lies within
     a pen width (plus the anti-aliasing margin) of a segment (the two lines' ink then
     meets), that segment is not next to the point along its own stroke (measured round a
     closed stroke), and the foot is not itself near an end of the touched stroke (two ends
@@ -207,13 +207,6 @@ def touches(
     length = np.linalg.norm(d, axis=1)
     lo, hi = np.minimum(seg_a, seg_b) - reach, np.maximum(seg_a, seg_b) + reach
     arc = [arc_length(st) for st in strokes]
-    if points is None:
-        points = [
-            (k, s_end, end)
-            for k, st in enumerate(strokes)
-            if not closed[k] and len(st) >= 2
-            for s_end, end in ((0.0, st[0]), (float(arc[k][-1]), st[-1]))
-        ]
     out = []
     for k, s_here, here in points:
         here = np.asarray(here, np.float64)
