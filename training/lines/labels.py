@@ -248,10 +248,12 @@ def find_graph(
     closed = [is_closed(s, pen_width) for s in strokes]
     cands: list[Candidate] = []
     window = corner_window(pen_width)
+    totals = [0.0] * len(strokes)  # each stroke's length
     for k, st in enumerate(strokes):
         if len(st) == 0:
             continue
         s = arc_length(st)
+        totals[k] = float(s[-1])
         if not closed[k]:
             cands.append(Candidate(st[0].astype(np.float64), k, 0.0, "end"))
             if len(st) > 1 and s[-1] > 0:
@@ -274,7 +276,6 @@ def find_graph(
         crossed.setdefault((k1, k2), []).append(s1)
         crossed.setdefault((k2, k1), []).append(s2)
     reach = pen_width + 2.0
-    totals = [float(arc_length(st)[-1]) if len(st) else 0.0 for st in strokes]
 
     def apart(k: int, a: float, b: float) -> float:
         gap = abs(a - b)
